@@ -1,0 +1,228 @@
+"""The block: a pure description of a dynamic system with typed ports.
+
+A block declares its input and output ports, the size of its continuous state, its numeric
+parameters and, for each output, the inputs that output reads directly. Its behaviour is two
+pure functions over flat float64 arrays:
+
+* ``outputs(t, x, u, p)`` returns the concatenation of all outputs (in declaration order);
+* ``derivatives(t, x, u, p)`` returns ``x'`` (length ``n_states``).
+
+``x`` is the block's slice of the engine-owned state vector, ``u`` the concatenation of its
+inputs (declaration order, each flattened), ``p`` the concatenation of its flattened numeric
+parameters (declaration order). The functions must not keep Python-side state: that is what
+lets the engine test, linearise, batch and compile them. Write them in the subset of numpy and
+``math`` that numba accepts (arrays and floats in, tuples/arrays out, no dicts or exceptions),
+so the same code can serve a compiled path.
+
+Blocks are written as subclasses::
+
+    class TD(Block):
+        def __init__(self, Gamma=5.0, a1=3.0, a2=3.0, b1=1.0, b2=1.0):
+            super().__init__(
+                inputs={"r": Port()},
+                outputs={"x1": Port(reads=()), "x2": Port(reads=())},
+                n_states=2,
+                params={"Gamma": Gamma, "a1": a1, "a2": a2, "b1": b1, "b2": b2},
+            )
+
+        @staticmethod
+        def outputs(t, x, u, p):
+            return x[0], x[1]
+
+        @staticmethod
+        def derivatives(t, x, u, p):
+            G, a1, a2, b1, b2 = p[0], p[1], p[2], p[3], p[4]
+            return x[1], -G * G * (a1 * asinh(b1 * (x[0] - u[0])) + a2 * asinh(b2 * x[1] / G))
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .errors import DiagramError, suggest
+from .ports import Port
+
+Kernel = Callable[[float, np.ndarray, np.ndarray, np.ndarray], Any]
+
+
+def _no_outputs(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
+    return ()
+
+
+def _no_derivatives(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
+    return ()
+
+
+class Block:
+    """Base class of every block. See the module docstring for the contract.
+
+    Attributes:
+        input_ports: ordered mapping name -> :class:`Port`.
+        output_ports: ordered mapping name -> :class:`Port`.
+        n_states: size of the continuous state.
+        params: ordered mapping name -> float64 array (scalars are 0-d arrays).
+        x0: default initial state, shape ``(n_states,)``.
+        state_names: one name per state element (used by linearisation and results).
+    """
+
+    #: True when ``outputs``/``derivatives`` are written in the numba-compatible subset.
+    compilable: bool = True
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Block:
+        # Remember the constructor call so the block can be written back to a diagram file.
+        obj = super().__new__(cls)
+        obj._init_args = (args, kwargs)
+        return obj
+
+    def __init__(
+        self,
+        *,
+        inputs: Mapping[str, Port] | None = None,
+        outputs: Mapping[str, Port] | None = None,
+        n_states: int = 0,
+        params: Mapping[str, Any] | None = None,
+        x0: Sequence[float] | np.ndarray | None = None,
+        state_names: Sequence[str] | None = None,
+    ) -> None:
+        self.input_ports: dict[str, Port] = dict(inputs or {})
+        self.output_ports: dict[str, Port] = dict(outputs or {})
+        self.n_states = int(n_states)
+        self.params: dict[str, np.ndarray] = {
+            k: np.asarray(v, dtype=float) for k, v in (params or {}).items()
+        }
+        for name, port in (*self.input_ports.items(), *self.output_ports.items()):
+            if not name.isidentifier():
+                raise DiagramError(f"{type(self).__name__}: port name {name!r} is not an identifier")
+            if not isinstance(port, Port):
+                raise DiagramError(f"{type(self).__name__}: port {name!r} is not a Port")
+        for oname, port in self.output_ports.items():
+            for r in port.reads or ():
+                if r not in self.input_ports:
+                    raise DiagramError(
+                        f"{type(self).__name__}: output {oname!r} reads unknown input {r!r}"
+                        + suggest(r, self.input_ports)
+                    )
+        if x0 is None:
+            x0 = np.zeros(self.n_states)
+        self.x0 = np.array(x0, dtype=float).reshape(-1)
+        if self.x0.shape != (self.n_states,):
+            raise DiagramError(
+                f"{type(self).__name__}: initial state has {self.x0.size} elements, "
+                f"the block has {self.n_states} states"
+            )
+        if state_names is None:
+            state_names = [f"x[{i}]" for i in range(self.n_states)]
+        self.state_names = tuple(state_names)
+        if len(self.state_names) != self.n_states:
+            raise DiagramError(f"{type(self).__name__}: {len(self.state_names)} state names "
+                               f"for {self.n_states} states")
+
+    # -- the pure functions (override as @staticmethod) ------------------------------------
+    outputs: Kernel = staticmethod(_no_outputs)
+    derivatives: Kernel = staticmethod(_no_derivatives)
+
+    def output_function(self) -> Kernel:
+        """The function the engine calls for this block's outputs (default ``outputs``)."""
+        return self.outputs
+
+    def derivative_function(self) -> Kernel:
+        """The function the engine calls for this block's derivatives."""
+        return self.derivatives
+
+    def jacobian(self, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> dict | None:
+        """Optional analytic Jacobian: a dict with any of ``dy_dx, dy_du, dx_dx, dx_du``."""
+        return None
+
+    def breakpoints(self, p: np.ndarray) -> Sequence[float]:
+        """Times at which the block is discontinuous in time (integration restarts there)."""
+        return ()
+
+    # -- layout helpers ----------------------------------------------------------------------
+    def param_vector(self) -> np.ndarray:
+        """Parameters flattened in declaration order (the ``p`` the functions receive)."""
+        if not self.params:
+            return np.zeros(0)
+        return np.concatenate([v.reshape(-1) for v in self.params.values()])
+
+    def param_slices(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
+        """Name -> (slice into ``p``, shape)."""
+        out, k = {}, 0
+        for name, v in self.params.items():
+            out[name] = (slice(k, k + v.size), v.shape)
+            k += v.size
+        return out
+
+    def input_size(self) -> int:
+        """Length of the flat ``u`` the functions receive."""
+        return sum(p.size for p in self.input_ports.values())
+
+    def output_size(self) -> int:
+        """Length of the flat output vector."""
+        return sum(p.size for p in self.output_ports.values())
+
+    def input_slice(self, name: str) -> slice:
+        """Where input ``name`` sits in the flat ``u``."""
+        return _port_slice(self.input_ports, name)
+
+    def output_slice(self, name: str) -> slice:
+        """Where output ``name`` sits in the flat output vector."""
+        return _port_slice(self.output_ports, name)
+
+    def reads(self, output: str) -> tuple[str, ...]:
+        """The inputs that output ``output`` reads directly."""
+        r = self.output_ports[output].reads
+        return tuple(self.input_ports) if r is None else r
+
+    # -- description ---------------------------------------------------------------------------
+    @property
+    def type_name(self) -> str:
+        """Registry name of the block type (class name unless registered otherwise)."""
+        return getattr(type(self), "registry_name", type(self).__name__)
+
+    def config(self) -> dict[str, Any]:
+        """The constructor arguments, as plain data (used to write diagram files)."""
+        args, kwargs = getattr(self, "_init_args", ((), {}))
+        sig = inspect.signature(type(self).__init__)
+        bound = sig.bind(None, *args, **kwargs)
+        out = {}
+        for k, v in bound.arguments.items():
+            if k == "self" or k == next(iter(sig.parameters)):
+                continue
+            param = sig.parameters[k]
+            if param.kind is inspect.Parameter.VAR_KEYWORD:
+                out.update({kk: _plain(vv) for kk, vv in v.items()})
+            else:
+                out[k] = _plain(v)
+        return out
+
+    def __repr__(self) -> str:
+        ins = ", ".join(self.input_ports)
+        outs = ", ".join(self.output_ports)
+        return f"<{self.type_name} in=({ins}) out=({outs}) states={self.n_states}>"
+
+
+def _port_slice(ports: Mapping[str, Port], name: str) -> slice:
+    k = 0
+    for n, p in ports.items():
+        if n == name:
+            return slice(k, k + p.size)
+        k += p.size
+    raise KeyError(name)
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return v

@@ -1,0 +1,350 @@
+"""Compilation: from a checked, flattened diagram to a flat execution plan.
+
+Everything that can be decided before the run is decided here: the execution order, the slices
+of the engine-owned state vector, the parameter vector, the gather indices that assemble each
+block's input, and preallocated buffers. The result is straight-line Python source (one
+statement per block call), compiled once; the right-hand side the solver calls does no name
+look-ups, no validation and no graph work.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .diagram import Diagram
+from .errors import DiagramError, suggest
+from .flatten import FlatModel, Inport, flatten
+from .graph import Call, check_loops, port_graph, schedule
+from .ports import Port
+
+_EMPTY = np.zeros(0)
+
+
+@dataclass(frozen=True)
+class SignalInfo:
+    """Where a logged signal lives in the output buffer ``Y``."""
+
+    index: np.ndarray  # flat indices into Y
+    shape: tuple[int, ...]
+    unit: str | None = None
+
+    @property
+    def size(self) -> int:
+        return int(self.index.size)
+
+
+class CompiledModel:
+    """A diagram compiled to a flat plan. Create with ``Diagram.build()``.
+
+    Attributes:
+        name: the diagram name.
+        leaves: qualified leaf names, in layout order.
+        n_states, n_outputs, n_params: sizes of the flat vectors X, Y, P.
+        P: the parameter vector (edit it with :meth:`set_param`).
+        x0: the default initial state.
+        signals: ``"block.port"`` (and exposed outputs) -> :class:`SignalInfo`.
+        state_slices: leaf name -> slice of X. ``state_names``: one name per element of X.
+        param_slices: ``"block.param"`` -> (slice of P, shape).
+        calls: the execution schedule.
+    """
+
+    def __init__(self, flat: FlatModel, name: str = "diagram"):
+        self.flat = flat
+        self.name = name
+        self.source = flat.source
+        leaves = flat.leaves
+        self.blocks = [leaf.block for leaf in leaves]
+        self.leaves = [leaf.name for leaf in leaves]
+        self.leaf_index = {n: i for i, n in enumerate(self.leaves)}
+
+        # -- layout of Y (outputs), X (states), P (parameters) -----------------------------
+        self.out_offset: dict[tuple[int, str], int] = {}
+        self.leaf_out: list[slice] = []
+        k = 0
+        for li, blk in enumerate(self.blocks):
+            start = k
+            for p, port in blk.output_ports.items():
+                self.out_offset[(li, p)] = k
+                k += port.size
+            self.leaf_out.append(slice(start, k))
+        self.n_outputs = k
+        self.leaf_x: list[slice] = []
+        k = 0
+        for blk in self.blocks:
+            self.leaf_x.append(slice(k, k + blk.n_states))
+            k += blk.n_states
+        self.n_states = k
+        self.leaf_p: list[slice] = []
+        pv = []
+        k = 0
+        for blk in self.blocks:
+            v = blk.param_vector()
+            pv.append(v)
+            self.leaf_p.append(slice(k, k + v.size))
+            k += v.size
+        self.n_params = k
+        self.P = np.concatenate(pv) if pv else np.zeros(0)
+        self.x0 = np.concatenate([b.x0 for b in self.blocks]) if self.blocks else np.zeros(0)
+
+        # -- gather indices: leaf input vector u = Y[gather[li]] ------------------------------
+        self.gather: list[np.ndarray] = []
+        self.leaf_in: list[dict[str, slice]] = []
+        for li, blk in enumerate(self.blocks):
+            idx: list[int] = []
+            slices = {}
+            for p in blk.input_ports:
+                start = len(idx)
+                idx.extend(self.out_offset[(s[0], s[1])] + s[2] for s in flat.drivers[(li, p)])
+                slices[p] = slice(start, len(idx))
+            self.gather.append(np.array(idx, dtype=np.intp))
+            self.leaf_in.append(slices)
+
+        # -- names ------------------------------------------------------------------------------
+        self.signals: dict[str, SignalInfo] = {}
+        for li, blk in enumerate(self.blocks):
+            for p, port in blk.output_ports.items():
+                o = self.out_offset[(li, p)]
+                self.signals[f"{self.leaves[li]}.{p}"] = SignalInfo(
+                    np.arange(o, o + port.size), port.shape, port.unit)
+        for oname, (srcs, port) in flat.outputs.items():
+            idx = np.array([self.out_offset[(s[0], s[1])] + s[2] for s in srcs], dtype=np.intp)
+            if oname not in self.signals:
+                self.signals[oname] = SignalInfo(idx, port.shape, port.unit)
+        self.state_slices = {self.leaves[li]: self.leaf_x[li]
+                             for li, b in enumerate(self.blocks) if b.n_states}
+        self.state_names = [f"{self.leaves[li]}.{s}" for li, b in enumerate(self.blocks)
+                            for s in b.state_names]
+        self.param_slices: dict[str, tuple[slice, tuple[int, ...]]] = {}
+        for li, blk in enumerate(self.blocks):
+            base = self.leaf_p[li].start
+            for pname, (sl, shape) in blk.param_slices().items():
+                self.param_slices[f"{self.leaves[li]}.{pname}"] = (
+                    slice(base + sl.start, base + sl.stop), shape)
+        self.inputs = dict(flat.inputs)  # exposed input name -> leaf index of its Inport
+
+        # -- schedule and generated code -------------------------------------------------------
+        g = port_graph(flat)
+        check_loops(g, flat.source or f"diagram '{name}'")
+        self.graph = g
+        self.calls: list[Call] = schedule(flat, g)
+        self.stateful = [li for li, b in enumerate(self.blocks) if b.n_states]
+        self.Y = np.zeros(self.n_outputs)
+        self._generate()
+
+    # ------------------------------------------------------------------------------------------
+    def _generate(self) -> None:
+        env: dict[str, Any] = {"take": np.take, "asarray": np.asarray, "EMPTY": _EMPTY,
+                               "Y": self.Y}
+        self._out_fns = [b.output_function() for b in self.blocks]
+        self._der_fns = [b.derivative_function() for b in self.blocks]
+
+        def u_expr(li: int) -> str:
+            idx = self.gather[li]
+            if idx.size == 0:
+                return "EMPTY"
+            a = int(idx[0])
+            if np.array_equal(idx, np.arange(a, a + idx.size)):
+                return f"Y[{a}:{a + idx.size}]"
+            env[f"G{li}"] = idx
+            env[f"U{li}"] = np.zeros(idx.size)
+            return f"take(Y, G{li}, out=U{li})"
+
+        def x_expr(li: int) -> str:
+            s = self.leaf_x[li]
+            return f"X[{s.start}:{s.stop}]" if s.stop > s.start else "EMPTY"
+
+        out_lines: list[str] = []
+        for call in self.calls:
+            li = call.leaf
+            blk = self.blocks[li]
+            env[f"f{li}"] = self._out_fns[li]
+            env[f"P{li}"] = self.P[self.leaf_p[li]]
+            expr = f"f{li}(t, {x_expr(li)}, {u_expr(li)}, P{li})"
+            full = tuple(blk.output_ports)
+            if call.ports == full:
+                s = self.leaf_out[li]
+                out_lines.append(f"    Y[{s.start}:{s.stop}] = {expr}")
+            else:
+                out_lines.append(f"    _o = asarray({expr})")
+                base = self.leaf_out[li].start
+                for p in call.ports:
+                    o = self.out_offset[(li, p)]
+                    n = blk.output_ports[p].size
+                    out_lines.append(f"    Y[{o}:{o + n}] = _o[{o - base}:{o - base + n}]")
+        der_lines = []
+        for li in self.stateful:
+            env[f"g{li}"] = self._der_fns[li]
+            env[f"P{li}"] = self.P[self.leaf_p[li]]
+            s = self.leaf_x[li]
+            der_lines.append(
+                f"    dX[{s.start}:{s.stop}] = g{li}(t, {x_expr(li)}, {u_expr(li)}, P{li})")
+        src = ["def outputs(t, X):", *out_lines, "    return Y", "",
+               "def rhs(t, X, dX):", *out_lines, *der_lines, "    return dX", ""]
+        self.source_code = "\n".join(src)
+        code = compile(self.source_code, f"<blocksim plan of {self.name}>", "exec")
+        exec(code, env)  # our own generated source, built only from integers and names
+        self.outputs: Callable[[float, np.ndarray], np.ndarray] = env["outputs"]
+        self.rhs_into: Callable[[float, np.ndarray, np.ndarray], np.ndarray] = env["rhs"]
+
+    # -- the plain calls -------------------------------------------------------------------------
+    def rhs(self, t: float, X: np.ndarray) -> np.ndarray:
+        """x' at (t, X) as a new array (what scipy's solvers want)."""
+        return self.rhs_into(t, X, np.empty(self.n_states))
+
+    # -- the interpreted path (analysis, diagnosis): same kernels, explicit P, perturbations ---
+    def evaluate(
+        self,
+        t: float,
+        X: np.ndarray,
+        P: np.ndarray | None = None,
+        *,
+        input_offset: Mapping[int, np.ndarray] | None = None,
+        check: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Outputs ``Y`` and derivatives ``dX`` at (t, X), with parameter vector ``P``.
+
+        ``input_offset`` maps a leaf index to an array added to that leaf's gathered input (for
+        linearisation at input ports). With ``check=True`` the first non-finite output or
+        derivative raises ``FloatingPointError`` naming the block and port.
+        """
+        P = self.P if P is None else P
+        Y = np.zeros(self.n_outputs)
+        dX = np.zeros(self.n_states)
+        off = input_offset or {}
+
+        def u_of(li: int) -> np.ndarray:
+            u = Y[self.gather[li]]
+            if li in off:
+                u = u + off[li]
+            return u
+
+        for call in self.calls:
+            li = call.leaf
+            y = np.asarray(self._out_fns[li](t, X[self.leaf_x[li]], u_of(li), P[self.leaf_p[li]]),
+                           dtype=float).reshape(-1)
+            base = self.leaf_out[li].start
+            for p in call.ports:
+                o = self.out_offset[(li, p)]
+                n = self.blocks[li].output_ports[p].size
+                Y[o:o + n] = y[o - base:o - base + n]
+                if check and not np.all(np.isfinite(Y[o:o + n])):
+                    raise FloatingPointError(f"{self.leaves[li]}.{p}")
+        for li in self.stateful:
+            d = self._der_fns[li](t, X[self.leaf_x[li]], u_of(li), P[self.leaf_p[li]])
+            dX[self.leaf_x[li]] = d
+            if check and not np.all(np.isfinite(dX[self.leaf_x[li]])):
+                raise FloatingPointError(f"{self.leaves[li]} (derivative)")
+        return Y, dX
+
+    def diagnose(self, t: float, X: np.ndarray) -> tuple[str, str] | None:
+        """Where the first non-finite value appears at (t, X): (block, port) or ``None``."""
+        for li in self.stateful:
+            if not np.all(np.isfinite(X[self.leaf_x[li]])):
+                return self.leaves[li], "state"
+        try:
+            self.evaluate(t, X, check=True)
+        except FloatingPointError as e:
+            where = str(e)
+            if where.endswith(" (derivative)"):
+                return where[: -len(" (derivative)")], "derivative"
+            blk, _, port = where.rpartition(".")
+            return blk, port
+        return None
+
+    # -- names and values ------------------------------------------------------------------------
+    def breakpoints(self) -> list[float]:
+        """Sorted union of the blocks' breakpoints."""
+        out: set[float] = set()
+        for li, b in enumerate(self.blocks):
+            out.update(float(v) for v in b.breakpoints(self.P[self.leaf_p[li]]))
+        return sorted(v for v in out if math.isfinite(v))
+
+    def signal(self, name: str) -> SignalInfo:
+        """Look up a signal by ``block.port`` (or exposed output name), with element selection."""
+        from .diagram import parse_selection
+
+        base, sel = name, None
+        if name.endswith("]") and "[" in name:
+            base, _, rest = name.partition("[")
+            sel = rest[:-1]
+        if base not in self.signals:
+            raise DiagramError(f"{self.name}: unknown signal {base!r}" + suggest(base,
+                                                                                  self.signals))
+        info = self.signals[base]
+        if sel is None:
+            return info
+        idx = parse_selection(sel, info.size, f"signal {name!r}")
+        shape = (len(idx),) if len(idx) > 1 else ()
+        return SignalInfo(info.index[list(idx)], shape, info.unit)
+
+    def set_param(self, name: str, value: Any) -> None:
+        """Set parameter ``block.param`` in place (no rebuild needed)."""
+        if name not in self.param_slices:
+            raise DiagramError(f"{self.name}: unknown parameter {name!r}" + suggest(
+                name, self.param_slices))
+        sl, shape = self.param_slices[name]
+        v = np.asarray(value, dtype=float)
+        if v.size != sl.stop - sl.start:
+            raise DiagramError(f"{self.name}: parameter {name!r} has shape {shape}, got "
+                               f"{v.shape}")
+        self.P[sl] = v.reshape(-1)
+
+    def get_param(self, name: str) -> np.ndarray:
+        """Current value of ``block.param``."""
+        if name not in self.param_slices:
+            raise DiagramError(f"{self.name}: unknown parameter {name!r}" + suggest(
+                name, self.param_slices))
+        sl, shape = self.param_slices[name]
+        return self.P[sl].reshape(shape).copy()
+
+    def set_input(self, name: str, value: Any) -> None:
+        """Set the constant value of a top-level exposed input."""
+        if name not in self.inputs:
+            raise DiagramError(f"{self.name}: unknown input {name!r}" + suggest(name,
+                                                                                 self.inputs))
+        self.set_param(f"{name}.value", value)
+
+    def initial_state(self, overrides: Mapping[str, Sequence[float]] | None = None) -> np.ndarray:
+        """The default initial state with per-block overrides ``{"block": [...]}``."""
+        x = self.x0.copy()
+        for blk, val in (overrides or {}).items():
+            if blk not in self.state_slices:
+                raise DiagramError(f"{self.name}: no stateful block {blk!r}" + suggest(
+                    blk, self.state_slices))
+            sl = self.state_slices[blk]
+            v = np.asarray(val, dtype=float).reshape(-1)
+            if v.size != sl.stop - sl.start:
+                raise DiagramError(f"{self.name}: block {blk!r} has {sl.stop - sl.start} states, "
+                                   f"initial state given has {v.size}")
+            x[sl] = v
+        return x
+
+    def summary(self) -> str:
+        """One line: blocks, wires, states, execution order length."""
+        n_wires = sum(len(v) for v in self.flat.drivers.values())
+        n_blocks = sum(1 for b in self.blocks if not isinstance(b, Inport))
+        return (f"{self.name}: {n_blocks} blocks, {n_wires} wired elements, {self.n_states} "
+                f"states, {len(self.calls)} calls in the execution order, "
+                f"{self.n_outputs} output elements")
+
+    def simulate(self, t_end: float, **kwargs: Any):
+        """Run; see :func:`blocksim.simulate.simulate`."""
+        from .simulate import simulate
+
+        return simulate(self, t_end, **kwargs)
+
+
+def compile_diagram(diagram: Diagram, *, name: str | None = None) -> CompiledModel:
+    """Flatten ``diagram``, check it and compile its execution plan."""
+    flat = flatten(diagram)
+    return CompiledModel(flat, name or diagram.name)
+
+
+def port_of(model: CompiledModel, leaf: int, port: str) -> Port:
+    """The declared input port ``port`` of leaf ``leaf``."""
+    return model.blocks[leaf].input_ports[port]

@@ -1,0 +1,129 @@
+"""A safe expression grammar: whitelisted math of ``t``, inputs and named parameters.
+
+Expressions such as ``0.02*sin(0.04*t)`` or ``k*asinh(u[0]/G)`` are parsed with :mod:`ast`,
+checked node by node against a whitelist, and translated to Python source that is compiled
+once. Nothing is ever passed to ``eval``: attribute access, calls of anything but the listed
+functions, names other than ``t``, the declared inputs and parameters, comprehensions, lambdas
+and string literals are all refused with a message naming what was refused and where.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .errors import DiagramError, suggest
+
+#: Functions an expression may call, and what each maps to.
+FUNCTIONS: dict[str, Any] = {
+    "sin": np.sin, "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos,
+    "atan": np.arctan, "atan2": np.arctan2, "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh,
+    "asinh": np.arcsinh, "acosh": np.arccosh, "atanh": np.arctanh, "exp": np.exp,
+    "log": np.log, "log10": np.log10, "sqrt": np.sqrt, "abs": np.abs, "sign": np.sign,
+    "floor": np.floor, "ceil": np.ceil, "min": np.minimum, "max": np.maximum,
+    "hypot": np.hypot, "where": np.where, "clip": np.clip,
+}
+CONSTANTS = {"pi": math.pi, "e": math.e, "inf": math.inf}
+
+_BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**",
+           ast.Mod: "%", ast.FloorDiv: "//"}
+_UNARY = {ast.UAdd: "+", ast.USub: "-"}
+_CMP = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
+
+
+class ExpressionError(DiagramError):
+    """An expression uses something outside the whitelist, or does not parse."""
+
+
+def translate(expr: str, names: Mapping[str, str], where: str = "") -> str:
+    """Check ``expr`` and return equivalent Python source over the mapped ``names``.
+
+    ``names`` maps each allowed variable to the source it becomes (``"u" -> "u[0:3]"``).
+    """
+    if not isinstance(expr, str):
+        raise ExpressionError(f"{where}: expression must be a string, got {type(expr).__name__}")
+    prefix = f"{where}: " if where else ""
+    try:
+        tree = ast.parse(expr.strip(), mode="eval")
+    except SyntaxError as e:
+        raise ExpressionError(f"{prefix}expression {expr!r} does not parse: {e.msg} "
+                              f"(column {e.offset})") from None
+
+    def bad(node: ast.AST, what: str) -> ExpressionError:
+        col = getattr(node, "col_offset", None)
+        at = f" at column {col + 1}" if col is not None else ""
+        return ExpressionError(f"{prefix}expression {expr!r}: {what}{at} is not allowed; "
+                               "expressions may use numbers, t, the block's inputs and "
+                               "parameters, + - * / ** %, comparisons, 'a if c else b' and the "
+                               f"functions {', '.join(sorted(FUNCTIONS))}")
+
+    def go(node: ast.AST) -> str:
+        if isinstance(node, ast.Expression):
+            return go(node.body)
+        if isinstance(node, ast.Constant):
+            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+                raise bad(node, f"the literal {node.value!r}")
+            return repr(float(node.value))
+        if isinstance(node, ast.Name):
+            if node.id in names:
+                return names[node.id]
+            if node.id in CONSTANTS:
+                return repr(CONSTANTS[node.id])
+            if node.id in FUNCTIONS:
+                raise bad(node, f"the function name '{node.id}' used as a value")
+            raise ExpressionError(f"{prefix}expression {expr!r}: unknown name {node.id!r}"
+                                  + suggest(node.id, [*names, *CONSTANTS]))
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+            return f"({go(node.left)} {_BINOPS[type(node.op)]} {go(node.right)})"
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARY:
+            return f"({_UNARY[type(node.op)]}{go(node.operand)})"
+        if isinstance(node, ast.Compare) and len(node.ops) == 1 and type(node.ops[0]) in _CMP:
+            return (f"(1.0 if {go(node.left)} {_CMP[type(node.ops[0])]} "
+                    f"{go(node.comparators[0])} else 0.0)")
+        if isinstance(node, ast.IfExp):
+            return f"({go(node.body)} if {go(node.test)} else {go(node.orelse)})"
+        if isinstance(node, ast.Call):
+            if not isinstance(node.func, ast.Name):
+                raise bad(node, "calling something other than a plain function name")
+            if node.func.id not in FUNCTIONS:
+                raise bad(node, f"calling {node.func.id!r}")
+            if node.keywords:
+                raise bad(node, "keyword arguments")
+            return f"_f_{node.func.id}({', '.join(go(a) for a in node.args)})"
+        if isinstance(node, ast.Subscript):
+            if not isinstance(node.value, ast.Name) or node.value.id not in names:
+                raise bad(node, "indexing anything but an input")
+            idx = node.slice
+            if isinstance(idx, ast.Constant) and isinstance(idx.value, int) and not isinstance(
+                    idx.value, bool):
+                return f"{names[node.value.id]}[{idx.value}]"
+            if (isinstance(idx, ast.UnaryOp) and isinstance(idx.op, ast.USub)
+                    and isinstance(idx.operand, ast.Constant)
+                    and isinstance(idx.operand.value, int)):
+                return f"{names[node.value.id]}[-{idx.operand.value}]"
+            raise bad(node, "an index that is not an integer literal")
+        if isinstance(node, ast.Attribute):
+            raise bad(node, f"attribute access '.{node.attr}'")
+        raise bad(node, f"a {type(node).__name__} node")
+
+    return go(tree)
+
+
+def compile_function(args: Sequence[str], body: str, name: str = "expr") -> Any:
+    """Compile translated source ``body`` into ``def name(*args): return body``."""
+    env = {f"_f_{k}": v for k, v in FUNCTIONS.items()}
+    env["__builtins__"] = {}
+    src = f"def {name}({', '.join(args)}):\n    return {body}\n"
+    exec(compile(src, f"<expression {name}>", "exec"), env)  # translated, whitelisted source
+    return env[name]
+
+
+def time_function(expr: str, params: Mapping[str, float] | None = None, where: str = ""):
+    """A function of ``t`` alone from ``expr`` (parameters bound as constants)."""
+    params = dict(params or {})
+    names = {"t": "t", **{k: repr(float(v)) for k, v in params.items()}}
+    return compile_function(["t"], translate(expr, names, where), "time_expr")

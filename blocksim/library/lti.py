@@ -1,0 +1,111 @@
+"""Linear time-invariant blocks from python-control systems (the python-control bridge)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..block import Block
+from ..errors import DiagramError
+from ..ports import Port
+
+
+class LTI(Block):
+    """``x' = A x + B u``, ``y = C x + D u`` from a continuous ``control`` system.
+
+    Build it from a ``control.TransferFunction`` or ``control.StateSpace`` (``LTI(sys)``), from
+    ``num``/``den`` (SISO transfer function) or from ``A, B, C, D``. With ``n_derivatives=1``
+    (or 2) the block also outputs ``dy = C x'`` (and ``ddy``), the exact time derivatives of
+    ``y``, as long as the system's relative degree allows them without differentiating ``u``.
+
+    SISO systems have scalar ports ``u`` and ``y``; others have vectors.
+    """
+
+    def __init__(self, sys: Any = None, *, num: Any = None, den: Any = None, A: Any = None,
+                 B: Any = None, C: Any = None, D: Any = None, x0: Any = None,
+                 n_derivatives: int = 0, unit_in: str | None = None,
+                 unit_out: str | None = None):
+        import control
+
+        if sys is None:
+            if num is not None or den is not None:
+                if num is None or den is None:
+                    raise DiagramError("LTI: give both num and den")
+                sys = control.tf(np.atleast_1d(np.asarray(num, dtype=float)),
+                                 np.atleast_1d(np.asarray(den, dtype=float)))
+            elif A is not None:
+                A = np.atleast_2d(np.asarray(A, dtype=float))
+                n = A.shape[0]
+                B = np.asarray(B, dtype=float).reshape(n, -1)
+                C = np.asarray(C, dtype=float).reshape(-1, n)
+                m, q = B.shape[1], C.shape[0]
+                D = np.zeros((q, m)) if D is None else np.asarray(D, dtype=float).reshape(q, m)
+                sys = control.ss(A, B, C, D)
+            else:
+                raise DiagramError("LTI: give a control system, num/den or A, B, C, D")
+        if not isinstance(sys, (control.TransferFunction, control.StateSpace)):
+            raise DiagramError(f"LTI: expected a control.TransferFunction or StateSpace, got "
+                               f"{type(sys).__name__}")
+        if not sys.isctime():
+            raise DiagramError("LTI: only continuous-time systems are supported (dt = 0)")
+        self.sys = sys
+        ss = control.ss(sys)
+        A, B, C, D = (np.asarray(M, dtype=float) for M in (ss.A, ss.B, ss.C, ss.D))
+        n, m, q = A.shape[0], B.shape[1], C.shape[0]
+        if not (0 <= int(n_derivatives) <= 2):
+            raise DiagramError("LTI: n_derivatives must be 0, 1 or 2")
+        CB = C @ B
+        if n_derivatives == 2 and np.any(CB != 0):
+            raise DiagramError("LTI: ddy needs relative degree >= 2 (C B must be 0)")
+        shp_u = () if m == 1 else (m,)
+        shp_y = () if q == 1 else (q,)
+        outs = {"y": Port(shp_y, unit=unit_out, reads=("u",) if np.any(D != 0) else ())}
+        blocks = [C, D]
+        if n_derivatives >= 1:
+            outs["dy"] = Port(shp_y, reads=("u",) if np.any(CB != 0) else ())
+            blocks += [C @ A, CB]
+        if n_derivatives >= 2:
+            outs["ddy"] = Port(shp_y, reads=("u",) if np.any(C @ A @ B != 0) else ())
+            blocks += [C @ A @ A, C @ A @ B]
+        # Output map stacked: [y; dy; ddy] = Cs x + Ds u
+        Cs = np.vstack(blocks[0::2])
+        Ds = np.vstack(blocks[1::2])
+        x0v = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+        self._mats = (A, B, Cs, Ds)
+        super().__init__(inputs={"u": Port(shp_u, unit=unit_in)}, outputs=outs, n_states=n,
+                         params={"A": A, "B": B, "C": Cs, "D": Ds}, x0=x0v)
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        n = x.shape[0]
+        m = u.shape[0]
+        q = (p.shape[0] - n * n - n * m) // (n + m)
+        C = p[n * n + n * m:n * n + n * m + q * n].reshape((q, n))
+        D = p[n * n + n * m + q * n:].reshape((q, m))
+        return C @ x + D @ u
+
+    @staticmethod
+    def derivatives(t, x, u, p):
+        n = x.shape[0]
+        m = u.shape[0]
+        A = p[0:n * n].reshape((n, n))
+        B = p[n * n:n * n + n * m].reshape((n, m))
+        return A @ x + B @ u
+
+    def jacobian(self, t, x, u, p):
+        A, B, C, D = self._mats
+        return {"dy_dx": C, "dy_du": D, "dx_dx": A, "dx_du": B}
+
+    def config(self) -> dict[str, Any]:
+        """Plain-data constructor arguments (A, B, C, D of the realisation used)."""
+        import control
+
+        ss = control.ss(self.sys)
+        cfg = super().config()
+        cfg.pop("sys", None)
+        for k in ("num", "den"):
+            cfg.pop(k, None)
+        cfg.update(A=np.asarray(ss.A).tolist(), B=np.asarray(ss.B).tolist(),
+                   C=np.asarray(ss.C).tolist(), D=np.asarray(ss.D).tolist())
+        return cfg

@@ -1,0 +1,103 @@
+"""Arithmetic blocks: Sum, Gain, Product."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..block import Block
+from ..errors import DiagramError
+from ..ports import Port
+
+
+def _shape(shape: Any) -> tuple[int, ...]:
+    if shape is None:
+        return ()
+    if isinstance(shape, int):
+        return (shape,)
+    return tuple(int(n) for n in shape)
+
+
+class Sum(Block):
+    """``y = s1*u1 + s2*u2 + ...`` with signs from a string such as ``"+-+"``."""
+
+    def __init__(self, signs: str = "++", shape: Any = (), unit: str | None = None):
+        if not signs or set(signs) - {"+", "-"}:
+            raise DiagramError(f"Sum: signs must be a string of '+' and '-', got {signs!r}")
+        shp = _shape(shape)
+        ins = {f"u{k + 1}": Port(shp, unit=unit) for k in range(len(signs))}
+        super().__init__(inputs=ins, outputs={"y": Port(shp, unit=unit)},
+                         params={"signs": [1.0 if s == "+" else -1.0 for s in signs]})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        m = u.shape[0] // p.shape[0]
+        y = p[0] * u[0:m]
+        for k in range(1, p.shape[0]):
+            y = y + p[k] * u[k * m:(k + 1) * m]
+        return y
+
+    def jacobian(self, t, x, u, p):
+        m = u.shape[0] // p.shape[0]
+        return {"dy_du": np.hstack([s * np.eye(m) for s in p])}
+
+
+class Gain(Block):
+    """``y = k*u`` for scalar ``k`` (any input shape), or ``y = K @ u`` for a matrix ``K``."""
+
+    def __init__(self, k: Any = 1.0, shape: Any = (), unit_in: str | None = None,
+                 unit_out: str | None = None):
+        K = np.asarray(k, dtype=float)
+        if K.ndim == 0:
+            shp_in = shp_out = _shape(shape)
+        elif K.ndim == 2:
+            shp_in, shp_out = (K.shape[1],), (K.shape[0],)
+        elif K.ndim == 1:
+            shp_in = shp_out = K.shape  # element-wise gain
+        else:
+            raise DiagramError(f"Gain: k must be a scalar, vector or matrix, got shape {K.shape}")
+        self.mode = K.ndim
+        super().__init__(inputs={"u": Port(shp_in, unit=unit_in)},
+                         outputs={"y": Port(shp_out, unit=unit_out)},
+                         params={"k": K, "rows": float(K.shape[0]) if K.ndim == 2 else 0.0})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        n = int(p[-1])
+        k = p[:-1]
+        if n == 0:
+            if k.shape[0] == 1:
+                return k[0] * u
+            return k * u
+        return k.reshape((n, u.shape[0])) @ u
+
+    def jacobian(self, t, x, u, p):
+        n = int(p[-1])
+        k = p[:-1]
+        if n == 0:
+            return {"dy_du": np.eye(u.size) * (k[0] if k.size == 1 else k)}
+        return {"dy_du": k.reshape((n, u.size))}
+
+
+class Product(Block):
+    """Element-wise product and quotient of inputs: ``ops="*/"`` gives ``y = u1 / u2``."""
+
+    def __init__(self, ops: str = "**", shape: Any = ()):
+        if not ops or set(ops) - {"*", "/"}:
+            raise DiagramError(f"Product: ops must be a string of '*' and '/', got {ops!r}")
+        shp = _shape(shape)
+        ins = {f"u{k + 1}": Port(shp) for k in range(len(ops))}
+        super().__init__(inputs=ins, outputs={"y": Port(shp)},
+                         params={"powers": [1.0 if o == "*" else -1.0 for o in ops]})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        m = u.shape[0] // p.shape[0]
+        y = np.ones(m)
+        for k in range(p.shape[0]):
+            if p[k] > 0:
+                y = y * u[k * m:(k + 1) * m]
+            else:
+                y = y / u[k * m:(k + 1) * m]
+        return y

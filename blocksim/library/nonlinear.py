@@ -1,0 +1,36 @@
+"""Static nonlinearities."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..block import Block
+from ..errors import DiagramError
+from ..ports import Port
+
+
+class Saturation(Block):
+    """``y = clip(u, lower, upper)`` element-wise (bounds broadcast to the port shape)."""
+
+    def __init__(self, lower: Any = -1.0, upper: Any = 1.0, shape: Any = None,
+                 unit: str | None = None):
+        lo = np.asarray(lower, dtype=float)
+        hi = np.asarray(upper, dtype=float)
+        if shape is None:
+            shp = np.broadcast_shapes(lo.shape, hi.shape)
+        else:
+            shp = (shape,) if isinstance(shape, int) else tuple(shape)
+        lo = np.broadcast_to(lo, shp)
+        hi = np.broadcast_to(hi, shp)
+        if np.any(lo > hi):
+            raise DiagramError(f"Saturation: lower bound {lo.tolist()} exceeds upper bound "
+                               f"{hi.tolist()}")
+        super().__init__(inputs={"u": Port(shp, unit=unit)}, outputs={"y": Port(shp, unit=unit)},
+                         params={"lower": lo, "upper": hi})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        n = u.shape[0]
+        return np.minimum(np.maximum(u, p[0:n]), p[n:2 * n])

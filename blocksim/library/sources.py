@@ -1,0 +1,56 @@
+"""Sources: blocks with no inputs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..block import Block
+from ..ports import Port
+
+
+class Constant(Block):
+    """``y = value`` (scalar or array)."""
+
+    def __init__(self, value: Any = 0.0, unit: str | None = None):
+        v = np.asarray(value, dtype=float)
+        super().__init__(outputs={"y": Port(v.shape, unit=unit, reads=())}, params={"value": v})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return p
+
+
+class Step(Block):
+    """``y = initial`` for ``t < t_step``, ``final`` from ``t_step`` on; a breakpoint there."""
+
+    def __init__(self, t_step: float = 1.0, initial: Any = 0.0, final: Any = 1.0,
+                 unit: str | None = None):
+        a = np.asarray(initial, dtype=float)
+        b = np.asarray(final, dtype=float)
+        shape = np.broadcast_shapes(a.shape, b.shape)
+        super().__init__(outputs={"y": Port(shape, unit=unit, reads=())},
+                         params={"t_step": t_step, "initial": np.broadcast_to(a, shape),
+                                 "final": np.broadcast_to(b, shape)})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        n = (p.shape[0] - 1) // 2
+        if t >= p[0]:
+            return p[1 + n:1 + 2 * n]
+        return p[1:1 + n]
+
+    def breakpoints(self, p):
+        return (float(p[0]),)
+
+
+class Clock(Block):
+    """``y = t``."""
+
+    def __init__(self) -> None:
+        super().__init__(outputs={"y": Port((), unit="s", reads=())})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return (t,)

@@ -1,0 +1,212 @@
+"""Simulation results: time, logged signals, states, metadata; save, load, CSV, plot."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class SimulationResult:
+    """Logged samples of a run.
+
+    ``result.t`` is the time grid; ``result["plant.x"]`` an array of shape ``(len(t), *shape)``;
+    ``result["plant.x[4]"]`` one element; ``result.state("plant")`` the block's states.
+    ``result.meta`` holds the diagram name, solver, wall time, number of right-hand-side
+    evaluations and, for a failed run, the failure.
+    """
+
+    def __init__(
+        self,
+        t: np.ndarray,
+        Y: np.ndarray,
+        X: np.ndarray,
+        signals: Mapping[str, tuple[np.ndarray, tuple[int, ...], str | None]],
+        states: Mapping[str, tuple[int, int]],
+        state_names: list[str],
+        meta: dict[str, Any] | None = None,
+    ):
+        self.t = np.asarray(t, dtype=float)
+        self.Y = np.asarray(Y, dtype=float)
+        self.X = np.asarray(X, dtype=float)
+        self._signals = {k: (np.asarray(v[0], dtype=np.intp), tuple(v[1]), v[2])
+                         for k, v in signals.items()}
+        self._states = {k: (int(a), int(b)) for k, (a, b) in states.items()}
+        self.state_names = list(state_names)
+        self.meta: dict[str, Any] = dict(meta or {})
+
+    # -- access ----------------------------------------------------------------------------------
+    @property
+    def signals(self) -> list[str]:
+        """Names of the logged signals."""
+        return list(self._signals)
+
+    def __contains__(self, name: str) -> bool:
+        base = name.partition("[")[0]
+        return base in self._signals
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        base, sel = name, None
+        if name.endswith("]") and "[" in name:
+            base, _, rest = name.partition("[")
+            sel = rest[:-1]
+        if base not in self._signals:
+            from .errors import suggest
+
+            raise KeyError(f"no logged signal {base!r}" + suggest(base, self._signals))
+        idx, shape, _ = self._signals[base]
+        if sel is None:
+            return self.Y[:, idx].reshape((len(self.t), *shape))
+        from .diagram import parse_selection
+
+        pick = list(parse_selection(sel, idx.size, f"signal {name!r}"))
+        data = self.Y[:, idx[pick]]
+        return data[:, 0] if len(pick) == 1 else data
+
+    def unit(self, name: str) -> str | None:
+        """Declared unit of a signal."""
+        return self._signals[name.partition("[")[0]][2]
+
+    def state(self, block: str) -> np.ndarray:
+        """States of ``block``, shape ``(len(t), n)``."""
+        a, b = self._states[block]
+        return self.X[:, a:b]
+
+    def at(self, name: str, time: float) -> np.ndarray:
+        """Value of a signal at the logged sample nearest ``time``."""
+        k = int(np.argmin(np.abs(self.t - time)))
+        return self[name][k]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __repr__(self) -> str:
+        span = f"{self.t[0]:g}..{self.t[-1]:g} s" if len(self.t) else "empty"
+        status = self.meta.get("status", "ok")
+        return (f"<SimulationResult {self.meta.get('diagram', '')}: {len(self.t)} samples, "
+                f"{span}, {len(self._signals)} signals, {status}>")
+
+    # -- files -----------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write ``.npz`` atomically (a temporary file renamed into place)."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        layout = {
+            "signals": {k: [v[0].tolist(), list(v[1]), v[2]] for k, v in self._signals.items()},
+            "states": self._states,
+            "state_names": self.state_names,
+            "meta": _jsonable(self.meta),
+        }
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, t=self.t, Y=self.Y, X=self.X,
+                                    layout=np.array(json.dumps(layout)))
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> SimulationResult:
+        """Read a file written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as z:
+            layout = json.loads(str(z["layout"]))
+            return cls(z["t"], z["Y"], z["X"],
+                       {k: (v[0], tuple(v[1]), v[2]) for k, v in layout["signals"].items()},
+                       {k: tuple(v) for k, v in layout["states"].items()},
+                       layout["state_names"], layout["meta"])
+
+    def columns(self, names: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+        """Flat columns ``{"t": ..., "plant.x[0]": ...}`` for the given (default all) signals."""
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        for name in names if names is not None else self._signals:
+            data = self[name].reshape(len(self.t), -1)
+            if data.shape[1] == 1:
+                cols[name] = data[:, 0]
+            else:
+                for j in range(data.shape[1]):
+                    cols[f"{name}[{j}]"] = data[:, j]
+        return cols
+
+    def to_csv(self, path: str | os.PathLike, names: Iterable[str] | None = None,
+               columns: Mapping[str, np.ndarray] | None = None) -> Path:
+        """Write a CSV (atomically): ``t`` then one column per signal element.
+
+        ``columns`` overrides the default columns (e.g. renamed, derived ones).
+        """
+        cols = dict(columns) if columns is not None else self.columns(names)
+        return write_csv(path, cols)
+
+    # -- plotting ---------------------------------------------------------------------------------
+    def plot(self, *names: str, ax: Any = None, labels: Iterable[str] | None = None,
+             title: str | None = None, **kwargs: Any) -> Any:
+        """Plot signals against time on one axis (matplotlib); returns the axis."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(7, 3.5))
+        labels = list(labels) if labels is not None else list(names)
+        for name, label in zip(names, labels, strict=True):
+            data = self[name].reshape(len(self.t), -1)
+            for j in range(data.shape[1]):
+                lab = label if data.shape[1] == 1 else f"{label}[{j}]"
+                ax.plot(self.t, data[:, j], label=lab, **kwargs)
+        unit = {self.unit(n) for n in names} - {None}
+        ax.set_xlabel("t [s]")
+        if len(unit) == 1:
+            ax.set_ylabel(f"[{unit.pop()}]")
+        if title:
+            ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+        return ax
+
+
+class atomic_path:
+    """Context manager giving a temporary path next to ``path``; renamed into place on success.
+
+    A run that fails or is interrupted leaves no half-written file where a good one was.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+
+    def __enter__(self) -> str:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
+                                        dir=self.path.parent)
+        os.close(fd)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            os.replace(self.tmp, self.path)
+        elif os.path.exists(self.tmp):
+            os.unlink(self.tmp)
+
+
+def write_csv(path: str | os.PathLike, cols: Mapping[str, np.ndarray]) -> Path:
+    """Write equal-length columns to a CSV file atomically (``%.10g``)."""
+    path = Path(path)
+    names = list(cols)
+    data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    return path
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return str(v)
+    return v
