@@ -96,7 +96,8 @@ class Block:
         }
         for name, port in (*self.input_ports.items(), *self.output_ports.items()):
             if not name.isidentifier():
-                raise DiagramError(f"{type(self).__name__}: port name {name!r} is not an identifier")
+                raise DiagramError(
+                    f"{type(self).__name__}: port name {name!r} is not an identifier")
             if not isinstance(port, Port):
                 raise DiagramError(f"{type(self).__name__}: port {name!r} is not a Port")
         for oname, port in self.output_ports.items():
@@ -129,12 +130,29 @@ class Block:
         """The function the engine calls for this block's outputs (default ``outputs``)."""
         return self.outputs
 
+    def output_function_for(self, ports: tuple[str, ...]) -> Kernel | None:
+        """Optional cheaper kernel returning only ``ports`` (concatenated, declaration order).
+
+        The engine asks for it when the schedule evaluates a block's outputs in groups (for
+        example a plant's state output early and its feedthrough outputs later, or only the
+        state output inside the right-hand side). ``None`` means: call the full kernel.
+        """
+        return None
+
     def derivative_function(self) -> Kernel:
         """The function the engine calls for this block's derivatives."""
         return self.derivatives
 
     def jacobian(self, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> dict | None:
         """Optional analytic Jacobian: a dict with any of ``dy_dx, dy_du, dx_dx, dx_du``."""
+        return None
+
+    def explain(self, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> str | None:
+        """Optional words for a failure found at this block (e.g. "B has condition 1e17").
+
+        Kernels cannot raise (they must stay compilable): a kernel that detects trouble
+        returns NaN, the engine stops the run naming the block, and asks this method why.
+        """
         return None
 
     def breakpoints(self, p: np.ndarray) -> Sequence[float]:

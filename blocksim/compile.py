@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from networkx import ancestors as nx_ancestors
 
 from .diagram import Diagram
 from .errors import DiagramError, suggest
@@ -137,54 +138,106 @@ class CompiledModel:
         self._generate()
 
     # ------------------------------------------------------------------------------------------
+    def _needed_for_derivatives(self) -> set[int]:
+        """Indices of the calls whose outputs reach some state derivative.
+
+        The other calls (outputs that are only logged, like a ground-truth monitor) are left
+        out of the right-hand side and evaluated only when a sample is logged.
+        """
+        g = self.graph
+        targets = [("in", li, p) for li in self.stateful for p in self.blocks[li].input_ports]
+        needed_ports: set = set()
+        for node in targets:
+            if node in g and node not in needed_ports:
+                needed_ports.add(node)
+                needed_ports.update(nx_ancestors(g, node))
+        return {k for k, call in enumerate(self.calls)
+                if any(("out", call.leaf, p) in needed_ports for p in call.ports)}
+
     def _generate(self) -> None:
-        env: dict[str, Any] = {"take": np.take, "asarray": np.asarray, "EMPTY": _EMPTY,
-                               "Y": self.Y}
+        env: dict[str, Any] = {"EMPTY": _EMPTY, "Y": self.Y}
         self._out_fns = [b.output_function() for b in self.blocks]
         self._der_fns = [b.derivative_function() for b in self.blocks]
 
-        def u_expr(li: int) -> str:
+        def u_expr(li: int, reads: bool = True) -> str:
             idx = self.gather[li]
             if idx.size == 0:
                 return "EMPTY"
+            if not reads:
+                # The outputs of this call read no input (declared, and checked by
+                # blocksim.testing): hand the kernel zeros instead of gathering.
+                env[f"Z{li}"] = np.zeros(idx.size)
+                return f"Z{li}"
             a = int(idx[0])
             if np.array_equal(idx, np.arange(a, a + idx.size)):
                 return f"Y[{a}:{a + idx.size}]"
             env[f"G{li}"] = idx
-            env[f"U{li}"] = np.zeros(idx.size)
-            return f"take(Y, G{li}, out=U{li})"
+            return f"Y[G{li}]"  # fancy indexing: the cheapest gather from Python
 
         def x_expr(li: int) -> str:
             s = self.leaf_x[li]
             return f"X[{s.start}:{s.stop}]" if s.stop > s.start else "EMPTY"
 
+        def store(target: str, lo: int, n: int, expr: str) -> str:
+            if n == 1:
+                return f"    {target}[{lo}] = {expr}[0]"
+            return f"    {target}[{lo}:{lo + n}] = {expr}"
+
+        needed = self._needed_for_derivatives()
         out_lines: list[str] = []
-        for call in self.calls:
+        rhs_lines: list[str] = []
+        for k, call in enumerate(self.calls):
             li = call.leaf
             blk = self.blocks[li]
-            env[f"f{li}"] = self._out_fns[li]
-            env[f"P{li}"] = self.P[self.leaf_p[li]]
-            expr = f"f{li}(t, {x_expr(li)}, {u_expr(li)}, P{li})"
             full = tuple(blk.output_ports)
-            if call.ports == full:
-                s = self.leaf_out[li]
-                out_lines.append(f"    Y[{s.start}:{s.stop}] = {expr}")
+            reads = any(blk.reads(p) for p in call.ports)
+            fn = self._out_fns[li] if call.ports == full else (
+                blk.output_function_for(call.ports) or self._out_fns[li])
+            subset = call.ports != full and fn is not self._out_fns[li]
+            env[f"f{k}"] = fn
+            env[f"P{li}"] = self.P[self.leaf_p[li]]
+            expr = f"f{k}(t, {x_expr(li)}, {u_expr(li, reads)}, P{li})"
+            lines = []
+            if call.ports == full or subset:
+                # A full call, or a block-provided kernel for exactly these ports.
+                if subset:
+                    n = sum(blk.output_ports[p].size for p in call.ports)
+                    contiguous = all(
+                        self.out_offset[(li, q)] == self.out_offset[(li, call.ports[0])] + sum(
+                            blk.output_ports[r].size for r in call.ports[:j])
+                        for j, q in enumerate(call.ports))
+                    if contiguous:
+                        lines.append(store("Y", self.out_offset[(li, call.ports[0])], n, expr))
+                    else:
+                        lines.append(f"    _o = {expr}")
+                        j = 0
+                        for p in call.ports:
+                            o, m = self.out_offset[(li, p)], blk.output_ports[p].size
+                            lines.append(f"    Y[{o}:{o + m}] = _o[{j}:{j + m}]")
+                            j += m
+                else:
+                    s = self.leaf_out[li]
+                    lines.append(store("Y", s.start, s.stop - s.start, expr))
             else:
-                out_lines.append(f"    _o = asarray({expr})")
+                lines.append(f"    _o = {expr}")
                 base = self.leaf_out[li].start
                 for p in call.ports:
                     o = self.out_offset[(li, p)]
-                    n = blk.output_ports[p].size
-                    out_lines.append(f"    Y[{o}:{o + n}] = _o[{o - base}:{o - base + n}]")
+                    m = blk.output_ports[p].size
+                    lines.append(f"    Y[{o}:{o + m}] = _o[{o - base}:{o - base + m}]")
+            out_lines += lines
+            if k in needed:
+                rhs_lines += lines
         der_lines = []
         for li in self.stateful:
             env[f"g{li}"] = self._der_fns[li]
             env[f"P{li}"] = self.P[self.leaf_p[li]]
             s = self.leaf_x[li]
-            der_lines.append(
-                f"    dX[{s.start}:{s.stop}] = g{li}(t, {x_expr(li)}, {u_expr(li)}, P{li})")
+            der_lines.append(store("dX", s.start, s.stop - s.start,
+                                   f"g{li}(t, {x_expr(li)}, {u_expr(li)}, P{li})"))
+        self.pruned_calls = [self.calls[k] for k in range(len(self.calls)) if k not in needed]
         src = ["def outputs(t, X):", *out_lines, "    return Y", "",
-               "def rhs(t, X, dX):", *out_lines, *der_lines, "    return dX", ""]
+               "def rhs(t, X, dX):", *rhs_lines, *der_lines, "    return dX", ""]
         self.source_code = "\n".join(src)
         code = compile(self.source_code, f"<blocksim plan of {self.name}>", "exec")
         exec(code, env)  # our own generated source, built only from integers and names
@@ -241,19 +294,30 @@ class CompiledModel:
                 raise FloatingPointError(f"{self.leaves[li]} (derivative)")
         return Y, dX
 
-    def diagnose(self, t: float, X: np.ndarray) -> tuple[str, str] | None:
-        """Where the first non-finite value appears at (t, X): (block, port) or ``None``."""
+    def diagnose(self, t: float, X: np.ndarray) -> tuple[str, str, str] | None:
+        """Where the first non-finite value appears at (t, X): (block, port, detail) or None.
+
+        ``detail`` is the block's own explanation (:meth:`Block.explain`), or ``""``.
+        """
         for li in self.stateful:
             if not np.all(np.isfinite(X[self.leaf_x[li]])):
-                return self.leaves[li], "state"
+                return self.leaves[li], "state", ""
         try:
             self.evaluate(t, X, check=True)
         except FloatingPointError as e:
             where = str(e)
             if where.endswith(" (derivative)"):
-                return where[: -len(" (derivative)")], "derivative"
-            blk, _, port = where.rpartition(".")
-            return blk, port
+                blk, port = where[: -len(" (derivative)")], "derivative"
+            else:
+                blk, _, port = where.rpartition(".")
+            li = self.leaf_index[blk]
+            Y, _ = self.evaluate(t, X)
+            try:
+                detail = self.blocks[li].explain(t, X[self.leaf_x[li]], Y[self.gather[li]],
+                                                 self.P[self.leaf_p[li]]) or ""
+            except Exception as exc:  # an explanation must never hide the original failure
+                detail = f"(explain() failed: {exc})"
+            return blk, port, detail
         return None
 
     # -- names and values ------------------------------------------------------------------------

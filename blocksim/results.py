@@ -103,9 +103,8 @@ class SimulationResult:
             "state_names": self.state_names,
             "meta": _jsonable(self.meta),
         }
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, t=self.t, Y=self.Y, X=self.X,
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, t=self.t, Y=self.Y, X=self.X,
                                     layout=np.array(json.dumps(layout)))
         return path
 
@@ -165,7 +164,7 @@ class SimulationResult:
         return ax
 
 
-class atomic_path:
+class atomic_path:  # noqa: N801  (used like a function: `with atomic_path(p) as tmp`)
     """Context manager giving a temporary path next to ``path``; renamed into place on success.
 
     A run that fails or is interrupted leaves no half-written file where a good one was.

@@ -123,13 +123,15 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
         else:
             edges = [t0, *bps, t1]
             pieces = list(zip(edges[:-1], edges[1:], strict=True))
-            traj = integrate_adaptive(model.rhs, model.outputs, X0, pieces, t_log, solver, rtol,
-                                      atol, max_step, keep, progress)
+            # traj is passed in so that a failure keeps the samples computed before it.
+            integrate_adaptive(model.rhs, model.outputs, X0, pieces, t_log, solver, rtol, atol,
+                               max_step, keep, progress, traj)
     except NonFinite as e:
         where = model.diagnose(e.t, e.x_good) or model.diagnose(e.t_good, e.x_good)
-        blk, port = where if where else ("?", "?")
+        blk, port, detail = where if where else ("?", "?", "")
+        detail = f" ({detail})" if detail else ""
         msg = (f"{model.source + ': ' if model.source else ''}non-finite value (NaN or Inf) in "
-               f"block '{blk}', {port}, at t = {e.t:.6g} s; the result up to "
+               f"block '{blk}', {port}, at t = {e.t:.6g} s{detail}; the result up to "
                f"t = {traj.t[-1] if traj.t else t0:.6g} s is kept in err.result")
         error = SimulationError(msg, time=e.t, block=blk, port=port)
     except SolverFailure as e:

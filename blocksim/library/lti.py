@@ -19,12 +19,14 @@ class LTI(Block):
     (or 2) the block also outputs ``dy = C x'`` (and ``ddy``), the exact time derivatives of
     ``y``, as long as the system's relative degree allows them without differentiating ``u``.
 
-    SISO systems have scalar ports ``u`` and ``y``; others have vectors.
+    SISO systems have scalar ports ``u`` and ``y``; others have vectors. ``u0`` starts the
+    block at rest for a constant input ``u0`` (``x0 = -A^-1 B u0``), e.g. a reference filter
+    that starts at the trim value instead of at zero.
     """
 
     def __init__(self, sys: Any = None, *, num: Any = None, den: Any = None, A: Any = None,
                  B: Any = None, C: Any = None, D: Any = None, x0: Any = None,
-                 n_derivatives: int = 0, unit_in: str | None = None,
+                 u0: Any = None, n_derivatives: int = 0, unit_in: str | None = None,
                  unit_out: str | None = None):
         import control
 
@@ -56,6 +58,9 @@ class LTI(Block):
         if not (0 <= int(n_derivatives) <= 2):
             raise DiagramError("LTI: n_derivatives must be 0, 1 or 2")
         CB = C @ B
+        if n_derivatives >= 1 and np.any(D != 0):
+            # dy = C x' would miss the D u' term: the derivative is not available exactly.
+            raise DiagramError("LTI: dy needs a strictly proper system (D must be 0)")
         if n_derivatives == 2 and np.any(CB != 0):
             raise DiagramError("LTI: ddy needs relative degree >= 2 (C B must be 0)")
         shp_u = () if m == 1 else (m,)
@@ -72,6 +77,13 @@ class LTI(Block):
         Cs = np.vstack(blocks[0::2])
         Ds = np.vstack(blocks[1::2])
         x0v = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+        if u0 is not None:
+            if x0 is not None:
+                raise DiagramError("LTI: give x0 or u0, not both")
+            try:
+                x0v = -np.linalg.solve(A, B @ np.asarray(u0, dtype=float).reshape(m))
+            except np.linalg.LinAlgError:
+                raise DiagramError("LTI: u0 needs an invertible A (no pole at s = 0)") from None
         self._mats = (A, B, Cs, Ds)
         super().__init__(inputs={"u": Port(shp_u, unit=unit_in)}, outputs=outs, n_states=n,
                          params={"A": A, "B": B, "C": Cs, "D": Ds}, x0=x0v)

@@ -1,0 +1,36 @@
+"""The generated AHV kernels, re-bound for the plain Python path.
+
+:mod:`ahv_blocks._model_generated` is written with ``np.sin``/``np.cos``/``np.exp`` so that it
+works on batches and under numba. Called with Python floats one point at a time, numpy's
+ufunc dispatch costs about 1 us per call and dominates. Here the *same source* is compiled a
+second time with ``np`` bound to the scalar functions of :mod:`math`: no second copy of the
+equations, about three times faster per call on the plain path. Call these with lists of
+Python floats (``array.tolist()``).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import types
+
+from . import _model_generated as _gen
+
+_SCALAR_NP = types.SimpleNamespace(sin=math.sin, cos=math.cos, exp=math.exp, sqrt=math.sqrt)
+
+
+def _rebind() -> dict:
+    env: dict = {"__name__": f"{__name__}.rebound"}
+    exec(compile(inspect.getsource(_gen), _gen.__file__, "exec"), env)  # our generated module
+    env["np"] = _SCALAR_NP
+    return env
+
+
+_env = _rebind()
+
+rhs = _env["rhs"]
+rhs_jacobian = _env["rhs_jacobian"]
+aero = _env["aero"]
+channel_map = _env["channel_map"]
+channel_terms = _env["channel_terms"]
+channel_jacobian = _env["channel_jacobian"]

@@ -1,0 +1,1 @@
+"""Offline code generation for :mod:`ahv_blocks` (needs sympy; not used at simulation time)."""

@@ -1,0 +1,71 @@
+"""Feedback linearisation and decoupling: ``U = B^-1 (nu - F)`` and its inverse ``F + B U``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from blocksim import Block, Port
+
+
+def condition_2x2(b00: float, b01: float, b10: float, b11: float) -> float:
+    """2-norm condition number of a 2x2 matrix, in closed form (inf when singular)."""
+    fro2 = b00 * b00 + b01 * b01 + b10 * b10 + b11 * b11
+    det = abs(b00 * b11 - b01 * b10)
+    if det == 0.0:
+        return math.inf
+    # sigma_max/sigma_min from  s^2 = (fro2 +- sqrt(fro2^2 - 4 det^2)) / 2
+    disc = math.sqrt(max(fro2 * fro2 - 4.0 * det * det, 0.0))
+    smax2 = 0.5 * (fro2 + disc)
+    smin2 = det * det / smax2
+    return math.sqrt(smax2 / smin2)
+
+
+class Decoupling(Block):
+    """``U = B^-1 (nu - F)`` for the 2x2 input matrix ``B`` of ``[V''', h''''] = F + B U``.
+
+    When ``B`` is near-singular (condition number above ``max_condition``) the output is NaN;
+    the engine stops the run naming this block and the time, and :meth:`explain` adds the
+    condition number.
+    """
+
+    def __init__(self, max_condition: float = 1e12):
+        super().__init__(
+            inputs={"nu": Port((2,)), "F": Port((2,)), "B": Port((2, 2))},
+            outputs={"U": Port((2,))},
+            params={"max_condition": max_condition},
+        )
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        b00, b01, b10, b11 = u[4], u[5], u[6], u[7]
+        r0 = u[0] - u[2]
+        r1 = u[1] - u[3]
+        det = b00 * b11 - b01 * b10
+        if not condition_2x2(b00, b01, b10, b11) <= p[0]:
+            return math.nan, math.nan
+        return (b11 * r0 - b01 * r1) / det, (b00 * r1 - b10 * r0) / det
+
+    def explain(self, t, x, u, p):
+        B = np.asarray(u[4:8]).reshape(2, 2)
+        return (f"input matrix B = {B.tolist()} has condition number "
+                f"{condition_2x2(*B.reshape(-1)):.3g} > max_condition {p[0]:.3g}; "
+                "the decoupling U = B^-1 (nu - F) is undefined here")
+
+
+class ControlEffect(Block):
+    """``y = F + B U``: the top channel derivatives produced by the applied input ``U``.
+
+    The top-level observers need it as their known part ``phi + eta u``.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(
+            inputs={"F": Port((2,)), "B": Port((2, 2)), "U": Port((2,))},
+            outputs={"y": Port((2,))},
+        )
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return u[0] + u[2] * u[6] + u[3] * u[7], u[1] + u[4] * u[6] + u[5] * u[7]

@@ -1,0 +1,104 @@
+"""The paper's Figures 3-19, drawn from the main job's runs (three Lambda curves per axis)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .disturbances import LEVELS
+
+# number -> (file stem, title, [(column, label, unit)], kind)
+# kind "plain": one axis with all columns; "ref": state with its reference;
+# "ndo": estimate vs truth, and the estimation error below.
+FIGURES: dict[int, tuple[str, str, list[tuple[str, str, str]], str]] = {
+    3: ("fig03_velocity", "Responses of the velocity", [("V", "V", "m/s")], "ref"),
+    4: ("fig04_altitude", "Responses of the altitude", [("h", "h", "m")], "ref"),
+    5: ("fig05_attack_angle", "Responses of the attack angle", [("alpha_deg", "alpha", "deg")],
+        "plain"),
+    6: ("fig06_flight_path_angle", "Responses of the flight path angle",
+        [("gamma_deg", "gamma", "deg")], "plain"),
+    7: ("fig07_throttle", "Responses of the throttle setting", [("beta_c", "beta_c", "-")],
+        "plain"),
+    8: ("fig08_elevator", "Responses of the elevator deflection",
+        [("delta_e_deg", "delta_e", "deg")], "plain"),
+    9: ("fig09_virtual_laws_velocity", "Virtual control laws of the velocity subsystem",
+        [("z_v1", "z_v1", "m/s^2"), ("z_v2", "z_v2", "m/s^3")], "plain"),
+    10: ("fig10_virtual_laws_altitude", "Virtual control laws of the altitude subsystem",
+         [("z_h1", "z_h1", "m/s"), ("z_h2", "z_h2", "m/s^2"), ("z_h3", "z_h3", "m/s^3")],
+         "plain"),
+    11: ("fig11_velocity_derivative", "Derivative of the velocity (v2 = V')",
+         [("v2", "dv", "m/s^2")], "est"),
+    12: ("fig12_altitude_derivative", "Derivative of the altitude (h2 = h')",
+         [("h2", "dh", "m/s")], "est"),
+}
+for _k, _lvl in enumerate(LEVELS):
+    FIGURES[13 + _k] = (f"fig{13 + _k:02d}_ndo_{_lvl}", f"Estimations of d_{_lvl}",
+                        [(_lvl, f"d_{_lvl}", "")], "ndo")
+
+_EST_OF = {"v2": "zhat_v2", "h2": "zhat_h2"}
+
+
+def plot_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path,
+                 numbers: list[int] | None = None) -> list[Path]:
+    """Write PNGs of Figures 3-19 for ``runs`` (label -> columns); returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+    for num in numbers or sorted(FIGURES):
+        stem, title, series, kind = FIGURES[num]
+        nrows = 2 if kind in ("ndo", "est") else len(series) if kind == "plain" else 2
+        fig, axes = plt.subplots(nrows, 1, figsize=(7.5, 2.6 * nrows), sharex=True,
+                                 squeeze=False)
+        axes = axes[:, 0]
+        for ci, (label, cols) in enumerate(runs.items()):
+            c = colors[ci % len(colors)]
+            t = cols["t"]
+            if kind == "ref":
+                col, name, unit = series[0]
+                axes[0].plot(t, cols[col], color=c, label=f"{name} ({label})")
+                if ci == 0:
+                    axes[0].plot(t, cols[f"{col}_ref"], "k--", lw=1, label=f"{name}_ref")
+                axes[0].set_ylabel(f"{name} [{unit}]")
+                axes[1].plot(t, cols[col] - cols[f"{col}_ref"], color=c, label=label)
+                axes[1].set_ylabel(f"{name} - {name}_ref [{unit}]")
+            elif kind == "plain":
+                for ax, (col, name, unit) in zip(axes, series, strict=True):
+                    ax.plot(t, cols[col], color=c, label=f"{name} ({label})")
+                    ax.set_ylabel(f"{name} [{unit}]")
+            elif kind == "est":
+                col, name, unit = series[0]
+                axes[0].plot(t, cols[col], color=c, label=f"{name} ({label})")
+                axes[0].plot(t, cols[_EST_OF[col]], color=c, ls=":", label=f"est-{name}")
+                axes[0].set_ylabel(f"{name} [{unit}]")
+                axes[1].plot(t, cols[_EST_OF[col]] - cols[col], color=c, label=label)
+                axes[1].set_ylabel(f"err-{name} [{unit}]")
+            else:  # ndo
+                lvl = series[0][0]
+                axes[0].plot(t, cols[f"dtrue_{lvl}"], color=c, lw=1.2,
+                             label=f"d_{lvl}_ref ({label})")
+                axes[0].plot(t, cols[f"dhat_{lvl}"], color=c, ls="--", lw=1,
+                             label=f"est-d_{lvl}")
+                axes[0].set_ylabel(f"d_{lvl}")
+                axes[1].plot(t, cols[f"dhat_{lvl}"] - cols[f"dtrue_{lvl}"], color=c,
+                             label=label)
+                axes[1].set_ylabel(f"err-d_{lvl}")
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize="x-small", loc="best", ncol=2)
+        axes[-1].set_xlabel("t [s]")
+        fig.suptitle(f"Fig. {num}. {title}", fontsize=10)
+        fig.tight_layout()
+        path = out_dir / f"{stem}.png"
+        tmp = path.with_name(f".{path.name}.tmp.png")
+        fig.savefig(tmp, dpi=110)
+        plt.close(fig)
+        tmp.replace(path)
+        paths.append(path)
+    return paths

@@ -1,0 +1,196 @@
+"""Blocks around the AHV model: the plant, the channel linearisation, the disturbance truth.
+
+All three call the generated kernels of :mod:`ahv_blocks._model_generated` (through the
+``*_1d`` names of :mod:`ahv_blocks.model`), so the equations exist once.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from blocksim import Block, Port
+
+from . import _plain_kernels as K
+from . import model as M
+
+N_P = M.N_PARAMS
+N_UNC = len(M.UNCERTAIN_PARAMS)
+DISTURBANCE_MODES = {"none": 0.0, "channel": 1.0, "additive": 2.0}
+INITIAL_MODES = ("trim", "table1")
+
+
+def as_floats(a: np.ndarray) -> list[float]:
+    """Plain-path accelerator for the generated kernels.
+
+    The generated equations are scalar arithmetic; on Python floats (with the math-bound
+    kernels of :mod:`ahv_blocks._plain_kernels`) they run about four times faster than on
+    numpy scalars. A compiled path uses the numpy-bound kernels and the identity instead.
+    """
+    return a.tolist()
+
+
+def resolve_params(params: Any) -> M.AHVParams:
+    """``"paper"``, ``"classic"``, a parameter-file path, or an :class:`AHVParams`."""
+    if isinstance(params, M.AHVParams):
+        return params
+    name = str(params)
+    if name in M.available_parameter_sets():
+        return M.AHVParams.named(name)
+    return M.AHVParams.from_file(name)
+
+
+class Plant(Block):
+    """The AHV longitudinal dynamics as a block.
+
+    Inputs: ``u = [beta_c, delta_e]``; ``d`` (7,) when ``disturbance`` is ``"channel"`` (the
+    paper's channel-level disturbances of Table 2, applied as ``J_T(x)^-1 d`` so that each
+    ``d_i`` enters exactly its channel equation, DESIGN §3.8) or ``"additive"`` (added to the
+    seven state derivatives); ``delta`` (17,) relative deviations of the uncertain parameters
+    when ``uncertainty`` is on (true parameters ``p0 (1 + delta)``).
+
+    Outputs: ``x`` (7,) the state; ``aero`` (6,) ``[rho, qbar, L, D, T, M]`` with the true
+    parameters; ``mach``; ``xdot`` (7,) the true state derivative.
+
+    The initial state is the trim point at ``V0, h0`` (``initial="trim"``) or Table 1's
+    ``alpha = 0`` start with the trim throttle (``initial="table1"``), unless ``x0`` is given.
+    """
+
+    def __init__(self, params: Any = "paper", V0: float = 4590.0, h0: float = 33528.0,
+                 initial: str = "trim", x0: list[float] | None = None,
+                 disturbance: str = "channel", uncertainty: bool = True):
+        if disturbance not in DISTURBANCE_MODES:
+            raise ValueError(f"Plant: disturbance must be one of {list(DISTURBANCE_MODES)}, "
+                             f"got {disturbance!r}")
+        if initial not in INITIAL_MODES:
+            raise ValueError(f"Plant: initial must be one of {list(INITIAL_MODES)}, got "
+                             f"{initial!r}")
+        ap = resolve_params(params)
+        ap.validate()
+        self.ahv_params = ap
+        self.trim_point = M.trim(ap, V=V0, h=h0)
+        if x0 is None:
+            x0v = np.array(self.trim_point.x, dtype=float)
+            if initial == "table1":
+                x0v[2] = 0.0  # alpha
+                x0v[3] = 0.0  # q
+        else:
+            x0v = np.asarray(x0, dtype=float)
+        ins = {"u": Port((2,))}
+        if disturbance != "none":
+            ins["d"] = Port((7,))
+        if uncertainty:
+            ins["delta"] = Port((N_UNC,))
+        super().__init__(
+            inputs=ins,
+            outputs={"x": Port((7,), reads=()), "aero": Port((6,)), "mach": Port(()),
+                     "xdot": Port((7,))},
+            n_states=7,
+            params={"mode": DISTURBANCE_MODES[disturbance], "uncertain": float(uncertainty),
+                    "p0": ap.to_vector()},
+            x0=x0v,
+            state_names=M.STATE_NAMES,
+        )
+
+    @staticmethod
+    def _true_params(u, p):
+        p0 = p[2:2 + N_P]
+        if p[1] < 0.5:
+            return p0
+        k = 9 if p[0] > 0.5 else 2
+        pt = p0.copy()
+        pt[:N_UNC] = p0[:N_UNC] * (1.0 + u[k:k + N_UNC])
+        return pt
+
+    @staticmethod
+    def _xdot(t, x, u, p):
+        pt = Plant._true_params(u, p)
+        xs = as_floats(x)
+        f = np.array(K.rhs(xs, as_floats(u), as_floats(pt)))
+        if p[0] > 1.5:
+            f += u[2:9]
+        elif p[0] > 0.5 and np.any(u[2:9] != 0.0):
+            J = np.array(K.channel_jacobian(xs, as_floats(p[2:2 + N_P]))).reshape((7, 7))
+            f += np.linalg.solve(J, u[2:9])
+        return f
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        pt = Plant._true_params(u, p)
+        aero = K.aero(as_floats(x), as_floats(u), as_floats(pt))
+        out = np.empty(21)
+        out[0:7] = x
+        out[7:13] = aero
+        out[13] = x[0] / M.speed_of_sound(x[4])
+        out[14:21] = Plant._xdot(t, x, u, p)
+        return out
+
+    @staticmethod
+    def derivatives(t, x, u, p):
+        return Plant._xdot(t, x, u, p)
+
+    @staticmethod
+    def state_output(t, x, u, p):
+        """Output ``x`` alone (what the controller needs inside the right-hand side)."""
+        return x
+
+    def output_function_for(self, ports):
+        return self.state_output if ports == ("x",) else None
+
+    def explain(self, t, x, u, p):
+        J = np.array(M.channel_jacobian_1d(x, p[2:2 + N_P])).reshape((7, 7))
+        return (f"state {dict(zip(M.STATE_NAMES, np.round(x, 6).tolist(), strict=True))}, "
+                f"channel Jacobian condition number {np.linalg.cond(J):.3g}")
+
+
+class ChannelLinearization(Block):
+    """Measured state -> channel states and the input-affine top derivatives (nominal model).
+
+    Outputs ``v = [V, V', V'']``, ``h = [h, h', h'', h''']``, ``F`` (2,) and ``B`` (2, 2) with
+    ``[V''', h''''] = F + B u``, all computed exactly from ``x`` by the generated Lie
+    derivatives of the nominal parameter set.
+    """
+
+    def __init__(self, params: Any = "paper"):
+        ap = resolve_params(params)
+        ap.validate()
+        super().__init__(
+            inputs={"x": Port((7,))},
+            outputs={"v": Port((3,)), "h": Port((4,)), "F": Port((2,)), "B": Port((2, 2))},
+            params={"p0": ap.to_vector()},
+        )
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return K.channel_terms(as_floats(u), as_floats(p))
+
+
+class LumpedDisturbance(Block):
+    """Ground truth for the observers: the lumped disturbance at every channel level.
+
+    ``d = J_T(x) x'_true - [v2, v3, F_v + B_v u, h2, h3, h4, F_h + B_h u]`` with the nominal
+    model (DESIGN §3.10): what each observer's ``d_hat`` should follow. Inputs ``x``, ``xdot``
+    (the plant's true derivative) and ``u`` (the applied input).
+    """
+
+    def __init__(self, params: Any = "paper"):
+        ap = resolve_params(params)
+        ap.validate()
+        super().__init__(
+            inputs={"x": Port((7,)), "xdot": Port((7,)), "u": Port((2,))},
+            outputs={"d": Port((7,))},
+            params={"p0": ap.to_vector()},
+        )
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        xs = as_floats(u[0:7])
+        pf = as_floats(p)
+        J = np.array(K.channel_jacobian(xs, pf)).reshape((7, 7))
+        ct = K.channel_terms(xs, pf)
+        b0, b1 = u[14], u[15]
+        top_v = ct[7] + ct[9] * b0 + ct[10] * b1
+        top_h = ct[8] + ct[11] * b0 + ct[12] * b1
+        nominal = np.array([ct[1], ct[2], top_v, ct[4], ct[5], ct[6], top_h])
+        return J @ u[7:14] - nominal

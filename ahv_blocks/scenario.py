@@ -1,0 +1,182 @@
+"""The paper's scenario (the project's main job): Figure 1 at three uncertainty levels.
+
+``blocksim run diagrams/fig1_ahv_dsc_ndo.toml`` lands here through the ``[run]`` table of the
+diagram file (runner ``ahv.main_job``). For each Lambda it simulates the loop, writes
+``signals.csv`` and ``result.npz`` to ``<out>/lambda_<L>/``; then the figures (Figs. 3-19,
+three curves per axis), ``summary.json`` and a printed table go to ``<out>/``.
+
+The column table (:func:`columns`) relies on the block names of the Figure 1 diagram file:
+``plant``, ``V_ref``, ``h_ref``, ``lin``, ``decouple``, ``sat``, ``truth``, ``dsc_<level>``,
+``td_<level>``, ``ndo_<level>``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import blocksim as bs
+from blocksim.results import atomic_path, write_csv
+
+from .disturbances import LEVELS
+from .metrics import check_criteria, scenario_metrics
+
+#: Virtual laws and their tracking-differentiator derivatives, by level.
+VIRTUAL = ("v1", "v2", "h1", "h2", "h3")
+
+
+def columns(r: bs.SimulationResult) -> dict[str, np.ndarray]:
+    """The named columns of ``signals.csv`` from a Figure 1 run."""
+    x = r["plant.x"]
+    sat, cmd = r["sat.y"], r["decouple.U"]
+    cols: dict[str, np.ndarray] = {
+        "t": r.t, "V": x[:, 0], "h": x[:, 4], "V_ref": r["V_ref.y"], "h_ref": r["h_ref.y"],
+        "dV_ref": r["V_ref.dy"], "dh_ref": r["h_ref.dy"],
+        "alpha": x[:, 2], "gamma": x[:, 1], "q": x[:, 3], "beta": x[:, 5],
+        "beta_c": sat[:, 0], "delta_e": sat[:, 1],
+        "beta_c_cmd": cmd[:, 0], "delta_e_cmd": cmd[:, 1],
+        "alpha_deg": np.degrees(x[:, 2]), "gamma_deg": np.degrees(x[:, 1]),
+        "delta_e_deg": np.degrees(sat[:, 1]), "Mach": r["plant.mach"],
+    }
+    chan = np.column_stack([r["lin.v"], r["lin.h"]])
+    truth = r["truth.d"]
+    for i, lvl in enumerate(LEVELS):
+        cols[lvl] = chan[:, i]
+        cols[f"zhat_{lvl}"] = r[f"ndo_{lvl}.z_hat"]
+        cols[f"dhat_{lvl}"] = r[f"ndo_{lvl}.d_hat"]
+        cols[f"dtrue_{lvl}"] = truth[:, i]
+        cols[f"e_{lvl}"] = r[f"dsc_{lvl}.e"]
+    for lvl in VIRTUAL:
+        cols[f"z_{lvl}"] = r[f"dsc_{lvl}.z"]
+        cols[f"dz_{lvl}"] = r[f"td_{lvl}.x2"]
+    cols["nu_v"] = r["dsc_v3.z"]
+    cols["nu_h"] = r["dsc_h4.z"]
+    return cols
+
+
+def run_scenario(
+    model: bs.CompiledModel,
+    out_dir: Path,
+    *,
+    lambdas: Iterable[float] = (5.0, 10.0, 15.0),
+    t_end: float = 300.0,
+    solver: Mapping[str, Any] | None = None,
+    params: Mapping[str, Any] | None = None,
+    figures: bool = True,
+    progress: Callable[[str, float], None] | None = None,
+    echo: Callable[[str], None] = print,
+) -> dict:
+    """Run the scenario at each Lambda; write results, figures and the summary; return it.
+
+    A run that fails keeps its partial result (``result.npz``) and is reported in the summary.
+    """
+    solver = dict(solver or {})
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    V_final = float(model.get_param("V_cmd.final"))
+    h_final = float(model.get_param("h_cmd.final"))
+    t_switch = float(model.get_param("unc.t_on"))
+    runs: dict[str, dict[str, np.ndarray]] = {}
+    summary: dict[str, Any] = {"diagram": model.name, "source": model.source, "t_end": t_end,
+                               "solver": solver, "runs": {}}
+    wall0 = time.perf_counter()
+    status = 0
+    for lam in lambdas:
+        label = f"Lambda={lam:g}%"
+        run_dir = out_dir / f"lambda_{lam:g}"
+        run_params = {**(params or {}), "unc.Lambda": lam}
+        cb = (lambda t, _l=label: progress(_l, t)) if progress else None
+        try:
+            r = bs.simulate(model, t_end, params=run_params, progress=cb, **solver)
+        except bs.SimulationError as err:
+            status = 1
+            if err.result is not None:
+                err.result.save(run_dir / "result.npz")
+            summary["runs"][label] = {"status": "failed", "error": str(err)}
+            echo(f"{label}: FAILED: {err}")
+            continue
+        cols = columns(r)
+        runs[label] = cols
+        r.save(run_dir / "result.npz")
+        write_csv(run_dir / "signals.csv", cols)
+        m = scenario_metrics(cols, t_switch=t_switch)
+        m["wall_time"] = r.meta["wall_time"]
+        m["n_rhs"] = r.meta["n_rhs"]
+        m["criteria"] = check_criteria(m, V_final=V_final, h_final=h_final)
+        summary["runs"][label] = {"status": "ok", **m}
+    summary["wall_time_total"] = time.perf_counter() - wall0
+    if figures and runs:
+        summary["figures"] = [p.name for p in
+                              __import__("ahv_blocks.figures", fromlist=["plot_figures"])
+                              .plot_figures(runs, out_dir / "figures")]
+    with atomic_path(out_dir / "summary.json") as tmp:
+        Path(tmp).write_text(json.dumps(_clean(summary), indent=2))
+    echo(format_table(summary))
+    return {"status": status, **summary}
+
+
+def format_table(summary: Mapping[str, Any]) -> str:
+    """The printed table of a summary."""
+    ok_runs = {k: v for k, v in summary["runs"].items() if v.get("status") == "ok"}
+    if not ok_runs:
+        return "no successful run"
+    labels = list(ok_runs)
+    rows: list[tuple[str, list[str]]] = []
+
+    def row(name: str, fn: Callable[[dict], str]) -> None:
+        rows.append((name, [fn(ok_runs[k]) for k in labels]))
+
+    row("max |V-V_ref| before 150 s [m/s]", lambda m: f"{m['max_abs_eV_before']:.4f}")
+    row("max |V-V_ref| after 150 s [m/s]", lambda m: f"{m['max_abs_eV_after']:.4f}")
+    row("max |h-h_ref| before 150 s [m]", lambda m: f"{m['max_abs_eh_before']:.4f}")
+    row("max |h-h_ref| after 150 s [m]", lambda m: f"{m['max_abs_eh_after']:.4f}")
+    first = ok_runs[labels[0]]
+    row(f"recovery of V (|e| < {first['recovery_tolerance_V']:g} m/s) [s]",
+        lambda m: f"{m['recovery_time_V']:.2f}")
+    row(f"recovery of h (|e| < {first['recovery_tolerance_h']:g} m) [s]",
+        lambda m: f"{m['recovery_time_h']:.2f}")
+    row("V(t_end) [m/s]", lambda m: f"{m['V_end']:.4f}")
+    row("h(t_end) [m]", lambda m: f"{m['h_end']:.4f}")
+    row("beta_c range", lambda m: f"{m['beta_c_min']:.4f}..{m['beta_c_max']:.4f}")
+    row("delta_e range [rad]", lambda m: f"{m['delta_e_min']:.4f}..{m['delta_e_max']:.4f}")
+    row("saturation hit", lambda m: "yes" if (m["beta_c_saturated"] or m["delta_e_saturated"])
+        else "no")
+    for lvl in LEVELS:
+        row(f"NDO {lvl}: RMS err / RMS d", lambda m, _l=lvl: (
+            f"{m['ndo'][_l]['rms_error']:.2e}/{m['ndo'][_l]['rms_disturbance']:.2e}"
+            f" ({100 * m['ndo'][_l]['ratio']:.2f}%)"))
+    row("wall time [s]", lambda m: f"{m['wall_time']:.1f}")
+    crit = {}
+    for k in labels:
+        for name, ok in ok_runs[k]["criteria"].items():
+            crit.setdefault(name, []).append("pass" if ok else "FAIL")
+    rows += [(f"criterion: {n}", v) for n, v in crit.items()]
+    w0 = max(len(r[0]) for r in rows)
+    ws = [max(len(labels[j]), *(len(r[1][j]) for r in rows)) for j in range(len(labels))]
+    lines = [" | ".join([" " * w0, *(lab.ljust(w) for lab, w in zip(labels, ws, strict=True))])]
+    lines.append("-+-".join(["-" * w0, *("-" * w for w in ws)]))
+    for name, vals in rows:
+        lines.append(" | ".join([name.ljust(w0), *(v.ljust(w) for v, w in
+                                                   zip(vals, ws, strict=True))]))
+    return "\n".join(lines)
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
