@@ -52,18 +52,18 @@ def scenario_metrics(cols: Mapping[str, np.ndarray], *, t_switch: float = 150.0,
     pre, post = t < t_switch, t >= t_switch
     obs = t > t_switch + settle
     out: dict = {
-        "max_abs_eV_before": float(np.max(np.abs(eV[pre]))) if pre.any() else 0.0,
-        "max_abs_eV_after": float(np.max(np.abs(eV[post]))) if post.any() else 0.0,
-        "max_abs_eh_before": float(np.max(np.abs(eh[pre]))) if pre.any() else 0.0,
-        "max_abs_eh_after": float(np.max(np.abs(eh[post]))) if post.any() else 0.0,
+        "max_abs_eV_before": float(np.max(np.abs(eV[pre]))) if pre.any() else float("nan"),
+        "max_abs_eV_after": float(np.max(np.abs(eV[post]))) if post.any() else float("nan"),
+        "max_abs_eh_before": float(np.max(np.abs(eh[pre]))) if pre.any() else float("nan"),
+        "max_abs_eh_after": float(np.max(np.abs(eh[post]))) if post.any() else float("nan"),
         "max_abs_eV": float(np.max(np.abs(eV))),
         "max_abs_eh": float(np.max(np.abs(eh))),
         "V_end": float(cols["V"][-1]),
         "h_end": float(cols["h"][-1]),
         "recovery_tolerance_V": tol_V,
         "recovery_tolerance_h": tol_h,
-        "recovery_time_V": recovery_time(t, eV, t_switch, tol_V) if post.any() else 0.0,
-        "recovery_time_h": recovery_time(t, eh, t_switch, tol_h) if post.any() else 0.0,
+        "recovery_time_V": recovery_time(t, eV, t_switch, tol_V) if post.any() else float("nan"),
+        "recovery_time_h": recovery_time(t, eh, t_switch, tol_h) if post.any() else float("nan"),
     }
     for name, (lo, hi) in (("beta_c", BETA_C_LIMITS), ("delta_e", DELTA_E_LIMITS)):
         applied, cmd = cols[name], cols[f"{name}_cmd"]
@@ -81,16 +81,26 @@ def scenario_metrics(cols: Mapping[str, np.ndarray], *, t_switch: float = 150.0,
     return out
 
 
-#: The issue's acceptance criteria, as (metric, test, threshold, text).
-def check_criteria(m: Mapping, *, V_final: float, h_final: float) -> dict[str, bool]:
-    """Pass/fail of each acceptance criterion for one run's metrics."""
+def check_criteria(m: Mapping, cols: Mapping[str, np.ndarray], *, V_final: float,
+                   h_final: float, t_switch: float = 150.0, settle: float = 1.0
+                   ) -> dict[str, bool | None]:
+    """Pass/fail of each acceptance criterion for one run; ``None`` where it does not apply.
+
+    The end-value criteria apply once the references have settled (within 0.01 of their final
+    values at the last sample); the observer criterion needs samples after ``t_switch + settle``.
+    """
+    settled = (abs(cols["V_ref"][-1] - V_final) < 0.01 and abs(cols["h_ref"][-1] - h_final)
+               < 0.01)
+    observed = bool(np.any(cols["t"] > t_switch + settle))
     return {
         "|V - V_ref| < 0.2 m/s at every time": m["max_abs_eV"] < 0.2,
         "|h - h_ref| < 0.25 m at every time": m["max_abs_eh"] < 0.25,
-        f"V ends within 0.05 of {V_final:g} m/s": abs(m["V_end"] - V_final) < 0.05,
-        f"h ends within 0.05 of {h_final:g} m": abs(m["h_end"] - h_final) < 0.05,
+        f"V ends within 0.05 of {V_final:g} m/s": (abs(m["V_end"] - V_final) < 0.05
+                                                    if settled else None),
+        f"h ends within 0.05 of {h_final:g} m": (abs(m["h_end"] - h_final) < 0.05
+                                                  if settled else None),
         "inputs strictly inside their limits": (m["beta_c_inside_limits"]
                                                 and m["delta_e_inside_limits"]),
-        "each NDO RMS error < 20% of its disturbance's RMS (151-300 s)": all(
-            v["ratio"] < 0.2 for v in m["ndo"].values()),
+        "each NDO RMS error < 20% of its disturbance's RMS (after switch-on + 1 s)": (
+            all(v["ratio"] < 0.2 for v in m["ndo"].values()) if observed else None),
     }

@@ -84,8 +84,9 @@ class Plant(Block):
             ins["delta"] = Port((N_UNC,))
         super().__init__(
             inputs=ins,
-            outputs={"x": Port((7,), reads=()), "aero": Port((6,)), "mach": Port(()),
-                     "xdot": Port((7,))},
+            outputs={"x": Port((7,), reads=()),
+                     "aero": Port((6,), reads=tuple(k for k in ("u", "delta") if k in ins)),
+                     "mach": Port((), reads=()), "xdot": Port((7,))},
             n_states=7,
             params={"mode": DISTURBANCE_MODES[disturbance], "uncertain": float(uncertainty),
                     "p0": ap.to_vector()},

@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from typing import Any
 
 from .decoupling import ControlEffect, Decoupling
 from .disturbances import ChannelDisturbance, UncertaintySchedule
@@ -30,10 +30,18 @@ BLOCK_TYPES: dict[str, type] = {
 }
 
 
-def register(register_block_type: Callable[..., None] | None = None) -> None:
-    """Register every ahv block type (with ``blocksim.io.registry.register_block_type``)."""
-    if register_block_type is None:
-        from blocksim.io.registry import register_block_type
+def register(registrar: Any = None) -> None:
+    """Register every ahv block type and the main-job runner.
+
+    ``registrar`` is what the ``blocksim.blocks`` entry point passes (see
+    :mod:`blocksim.io.registry`); called by hand without it, the global registry is used.
+    """
+    if registrar is None:
+        from blocksim.io.registry import Registrar
+
+        registrar = Registrar()
     for name, cls in BLOCK_TYPES.items():
-        cls.registry_name = name
-        register_block_type(name, cls)
+        registrar.register_block_type(name, cls)
+    from .scenario import run_main_job
+
+    registrar.register_runner("ahv.main_job", run_main_job)

@@ -108,7 +108,8 @@ def run_scenario(
         m = scenario_metrics(cols, t_switch=t_switch)
         m["wall_time"] = r.meta["wall_time"]
         m["n_rhs"] = r.meta["n_rhs"]
-        m["criteria"] = check_criteria(m, V_final=V_final, h_final=h_final)
+        m["criteria"] = check_criteria(m, cols, V_final=V_final, h_final=h_final,
+                                       t_switch=t_switch)
         summary["runs"][label] = {"status": "ok", **m}
     summary["wall_time_total"] = time.perf_counter() - wall0
     if figures and runs:
@@ -132,15 +133,15 @@ def format_table(summary: Mapping[str, Any]) -> str:
     def row(name: str, fn: Callable[[dict], str]) -> None:
         rows.append((name, [fn(ok_runs[k]) for k in labels]))
 
-    row("max |V-V_ref| before 150 s [m/s]", lambda m: f"{m['max_abs_eV_before']:.4f}")
-    row("max |V-V_ref| after 150 s [m/s]", lambda m: f"{m['max_abs_eV_after']:.4f}")
-    row("max |h-h_ref| before 150 s [m]", lambda m: f"{m['max_abs_eh_before']:.4f}")
-    row("max |h-h_ref| after 150 s [m]", lambda m: f"{m['max_abs_eh_after']:.4f}")
+    row("max |V-V_ref| before 150 s [m/s]", lambda m: _num(m["max_abs_eV_before"], ".4f"))
+    row("max |V-V_ref| after 150 s [m/s]", lambda m: _num(m["max_abs_eV_after"], ".4f"))
+    row("max |h-h_ref| before 150 s [m]", lambda m: _num(m["max_abs_eh_before"], ".4f"))
+    row("max |h-h_ref| after 150 s [m]", lambda m: _num(m["max_abs_eh_after"], ".4f"))
     first = ok_runs[labels[0]]
     row(f"recovery of V (|e| < {first['recovery_tolerance_V']:g} m/s) [s]",
-        lambda m: f"{m['recovery_time_V']:.2f}")
+        lambda m: _num(m["recovery_time_V"], ".2f"))
     row(f"recovery of h (|e| < {first['recovery_tolerance_h']:g} m) [s]",
-        lambda m: f"{m['recovery_time_h']:.2f}")
+        lambda m: _num(m["recovery_time_h"], ".2f"))
     row("V(t_end) [m/s]", lambda m: f"{m['V_end']:.4f}")
     row("h(t_end) [m]", lambda m: f"{m['h_end']:.4f}")
     row("beta_c range", lambda m: f"{m['beta_c_min']:.4f}..{m['beta_c_max']:.4f}")
@@ -150,12 +151,13 @@ def format_table(summary: Mapping[str, Any]) -> str:
     for lvl in LEVELS:
         row(f"NDO {lvl}: RMS err / RMS d", lambda m, _l=lvl: (
             f"{m['ndo'][_l]['rms_error']:.2e}/{m['ndo'][_l]['rms_disturbance']:.2e}"
-            f" ({100 * m['ndo'][_l]['ratio']:.2f}%)"))
+            f" ({100 * m['ndo'][_l]['ratio']:.2f}%)" if math.isfinite(m["ndo"][_l]["ratio"])
+            else "n/a"))
     row("wall time [s]", lambda m: f"{m['wall_time']:.1f}")
     crit = {}
     for k in labels:
         for name, ok in ok_runs[k]["criteria"].items():
-            crit.setdefault(name, []).append("pass" if ok else "FAIL")
+            crit.setdefault(name, []).append("n/a" if ok is None else "pass" if ok else "FAIL")
     rows += [(f"criterion: {n}", v) for n, v in crit.items()]
     w0 = max(len(r[0]) for r in rows)
     ws = [max(len(labels[j]), *(len(r[1][j]) for r in rows)) for j in range(len(labels))]
@@ -165,6 +167,10 @@ def format_table(summary: Mapping[str, Any]) -> str:
         lines.append(" | ".join([name.ljust(w0), *(v.ljust(w) for v, w in
                                                    zip(vals, ws, strict=True))]))
     return "\n".join(lines)
+
+
+def _num(v: float, fmt: str) -> str:
+    return format(v, fmt) if math.isfinite(v) else "n/a"
 
 
 def _clean(v: Any) -> Any:
@@ -180,3 +186,25 @@ def _clean(v: Any) -> Any:
     if isinstance(v, np.bool_):
         return bool(v)
     return v
+
+
+def run_main_job(spec: Any, out_dir: Any, *, overrides: Mapping[str, Any],
+                 param_set: str | None, t_end: float | None,
+                 progress: Callable[[float], None] | None) -> int:
+    """The ``ahv.main_job`` runner: the paper's scenario at every Lambda of ``[run] lambdas``.
+
+    ``[run]`` options: ``lambdas`` (percent, default ``[5, 10, 15]``) and ``figures``
+    (default true). The solver settings and horizon are the file's ``[solver]`` table (or
+    ``--t-end``). Returns 0 when every run finished, 1 when one failed.
+    """
+    opts = dict(spec.run_options)
+    lambdas = [float(v) for v in opts.get("lambdas", [5.0, 10.0, 15.0])]
+    model = spec.build(param_set, overrides)
+    settings = spec.solver_settings(param_set, overrides)
+    horizon = float(t_end if t_end is not None else (settings.t_end or 300.0))
+    bar = (lambda label, t: progress(t)) if progress else None
+    summary = run_scenario(model, Path(out_dir), lambdas=lambdas, t_end=horizon,
+                           solver=settings.simulate_kwargs(), figures=bool(opts.get("figures",
+                                                                                   True)),
+                           progress=bar)
+    return int(summary["status"])

@@ -177,10 +177,16 @@ class Diagram:
         sshape = (ssize,) if s.sel is not None and ssize > 1 else (() if s.sel else sport.shape)
         dshape = (dsize,) if d.sel is not None and dsize > 1 else (() if d.sel else dport.shape)
         if not shapes_compatible(sshape, dshape):
+            if ssize == dsize:
+                hint = (f"; both have {ssize} elements: to wire them element by element "
+                        f"write '{s.block}.{s.port}[0:{ssize}] -> {d.block}.{d.port}[0:{dsize}]'")
+            elif ssize > dsize:
+                hint = f"; select elements (e.g. '{s.block}.{s.port}[0:{dsize}]')"
+            else:
+                hint = "; the source is smaller than the destination: change a port shape"
             raise DiagramError(
                 f"{label}: shape mismatch: source {s} is {shape_str(sshape)}, destination {d} "
-                f"is {shape_str(dshape)}; select elements (e.g. '{s.block}.{s.port}[0:{dsize}]') "
-                "or change a port shape"
+                f"is {shape_str(dshape)}{hint}"
             )
         if sport.dtype != dport.dtype:
             raise DiagramError(f"{label}: dtype mismatch: source {s} is {sport.dtype}, "
