@@ -112,7 +112,9 @@ class CompiledModel:
                 o = self.out_offset[(li, p)]
                 self.signals[f"{self.leaves[li]}.{p}"] = SignalInfo(
                     np.arange(o, o + port.size), port.shape, port.unit)
-        for oname, (srcs, port) in flat.outputs.items():
+        # Top-level exposed outputs, then subsystem outputs ("ctrl.u"): aliases of leaf outputs.
+        for oname, (srcs, port) in [*flat.outputs.items(),
+                                    *flat.sub_outputs.items()]:
             idx = np.array([self.out_offset[(s[0], s[1])] + s[2] for s in srcs], dtype=np.intp)
             if oname not in self.signals:
                 self.signals[oname] = SignalInfo(idx, port.shape, port.unit)
@@ -318,6 +320,36 @@ class CompiledModel:
             except Exception as exc:  # an explanation must never hide the original failure
                 detail = f"(explain() failed: {exc})"
             return blk, port, detail
+        return None
+
+    def locate_fault(self, t: float, X: np.ndarray) -> tuple[str, str, BaseException] | None:
+        """Which block function raises at (t, X): (block, "outputs"|"derivatives", error).
+
+        Also flags a kernel that returns a bare scalar where a tuple or array is required.
+        """
+        Y = np.zeros(self.n_outputs)
+        for call in self.calls:
+            li = call.leaf
+            try:
+                y = self._out_fns[li](t, X[self.leaf_x[li]], Y[self.gather[li]],
+                                      self.P[self.leaf_p[li]])
+                if np.ndim(y) == 0:
+                    raise TypeError("outputs() returned a bare scalar; return a tuple such as "
+                                    "(value,) or an array")
+                y = np.asarray(y, dtype=float).reshape(-1)
+                Y[self.leaf_out[li]] = y
+            except Exception as exc:
+                return self.leaves[li], "outputs", exc
+        for li in self.stateful:
+            try:
+                d = self._der_fns[li](t, X[self.leaf_x[li]], Y[self.gather[li]],
+                                      self.P[self.leaf_p[li]])
+                if np.ndim(d) == 0:
+                    raise TypeError("derivatives() returned a bare scalar; return a tuple such "
+                                    "as (value,) or an array")
+                np.asarray(d, dtype=float).reshape(self.blocks[li].n_states)
+            except Exception as exc:
+                return self.leaves[li], "derivatives", exc
         return None
 
     # -- names and values ------------------------------------------------------------------------

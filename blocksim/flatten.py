@@ -57,6 +57,8 @@ class FlatModel:
     #: top-level exposed outputs: name -> source elements
     outputs: dict[str, tuple[list[Src], Port]] = field(default_factory=dict)
     source: str = ""
+    #: exposed outputs of subsystems, by qualified name (``"ctrl.u"``) -> source elements
+    sub_outputs: dict[str, tuple[list[Src], Port]] = field(default_factory=dict)
 
     def leaf_index(self) -> dict[str, int]:
         """Qualified name -> leaf index."""
@@ -78,7 +80,8 @@ def flatten(diagram: Diagram) -> FlatModel:
         top_inputs[name] = len(leaves)
         leaves.append(Leaf(name, Inport(exp.port)))
 
-    out_map, in_map = _flatten(diagram, "", leaves, driven, hints, stack)
+    sub_outputs: dict[str, tuple[list[Src], Port]] = {}
+    out_map, in_map = _flatten(diagram, "", leaves, driven, hints, stack, sub_outputs)
 
     for name, li in top_inputs.items():
         port = leaves[li].block.output_ports["y"]
@@ -110,7 +113,7 @@ def flatten(diagram: Diagram) -> FlatModel:
                            f"{'s' if len(missing) > 1 else ''}: " + ", ".join(missing[:8]) + more
                            + "; wire a source to each, or expose it as a diagram input")
     outputs = {name: (srcs, diagram.exposed_outputs[name].port) for name, srcs in out_map.items()}
-    return FlatModel(leaves, drivers, labels, top_inputs, outputs, diagram.source)
+    return FlatModel(leaves, drivers, labels, top_inputs, outputs, diagram.source, sub_outputs)
 
 
 def _drive(driven: dict, tgt: Tgt, src: Src, label: str, leaves: list[Leaf]) -> None:
@@ -124,7 +127,7 @@ def _drive(driven: dict, tgt: Tgt, src: Src, label: str, leaves: list[Leaf]) -> 
 
 
 def _flatten(d: Diagram, prefix: str, leaves: list[Leaf], driven: dict, hints: dict,
-             stack: list[int]):
+             stack: list[int], sub_outputs: dict | None = None):
     if id(d) in stack:
         raise DiagramError(f"{d._where()}: diagram contains itself")
     stack.append(id(d))
@@ -133,7 +136,11 @@ def _flatten(d: Diagram, prefix: str, leaves: list[Leaf], driven: dict, hints: d
     for cname, child in d.blocks.items():
         qname = prefix + cname
         if isinstance(child, Diagram):
-            o, i = _flatten(child, qname + ".", leaves, driven, hints, stack)
+            o, i = _flatten(child, qname + ".", leaves, driven, hints, stack, sub_outputs)
+            if sub_outputs is not None:
+                # Subsystem outputs are signals too ("ctrl.u"), for logging and linearising.
+                for oname, srcs in o.items():
+                    sub_outputs[f"{qname}.{oname}"] = (srcs, child.exposed_outputs[oname].port)
             src_of[cname] = o
             tgt_of[cname] = i
             for iname, rows in i.items():

@@ -48,11 +48,12 @@ class SimulationResult:
 
     def __contains__(self, name: str) -> bool:
         base = name.partition("[")[0]
-        return base in self._signals
+        return name in self._signals or base in self._signals
 
     def __getitem__(self, name: str) -> np.ndarray:
         base, sel = name, None
-        if name.endswith("]") and "[" in name:
+        # A signal logged with a selection (log=["m.y[1]"]) is stored under that very name.
+        if name.endswith("]") and "[" in name and name not in self._signals:
             base, _, rest = name.partition("[")
             sel = rest[:-1]
         if base not in self._signals:
@@ -70,7 +71,7 @@ class SimulationResult:
 
     def unit(self, name: str) -> str | None:
         """Declared unit of a signal."""
-        return self._signals[name.partition("[")[0]][2]
+        return self._signals[name if name in self._signals else name.partition("[")[0]][2]
 
     def state(self, block: str) -> np.ndarray:
         """States of ``block``, shape ``(len(t), n)``."""

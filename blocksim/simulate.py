@@ -17,6 +17,7 @@ from .solvers import (
     ADAPTIVE,
     FIXED_STEP,
     SOLVERS,
+    KernelFault,
     NonFinite,
     Progress,
     SolverFailure,
@@ -117,7 +118,13 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
     try:
         if solver in FIXED_STEP:
             grid = time_grid(t0, t1, dt, [*bps, *t_log.tolist()])
-            log_mask = np.isin(grid[:-1], t_log)
+            # Each log time is a grid point up to round-off (time_grid merged it with its
+            # neighbour: 0.05*3 and 0.001*150 differ in the last bit), so mark the nearest
+            # grid point rather than testing exact membership, which dropped samples.
+            pos = np.clip(np.searchsorted(grid, t_log), 1, len(grid) - 1)
+            near = np.where(t_log - grid[pos - 1] <= grid[pos] - t_log, pos - 1, pos)
+            log_mask = np.zeros(len(grid) - 1, dtype=bool)
+            log_mask[near[near < len(grid) - 1]] = True
             integrate_fixed(model.rhs_into, model.outputs, X0, grid, log_mask, set(bps), solver,
                             keep, progress, traj)
         else:
@@ -127,13 +134,32 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
             integrate_adaptive(model.rhs, model.outputs, X0, pieces, t_log, solver, rtol, atol,
                                max_step, keep, progress, traj)
     except NonFinite as e:
-        where = model.diagnose(e.t, e.x_good) or model.diagnose(e.t_good, e.x_good)
+        where = (model.diagnose(e.t, e.x_good)
+                 or (model.diagnose(e.t, e.x_bad) if e.x_bad is not None else None)
+                 or model.diagnose(e.t_good, e.x_good))
         blk, port, detail = where if where else ("?", "?", "")
         detail = f" ({detail})" if detail else ""
         msg = (f"{model.source + ': ' if model.source else ''}non-finite value (NaN or Inf) in "
                f"block '{blk}', {port}, at t = {e.t:.6g} s{detail}; the result up to "
                f"t = {traj.t[-1] if traj.t else t0:.6g} s is kept in err.result")
         error = SimulationError(msg, time=e.t, block=blk, port=port)
+    except KernelFault as e:
+        found, t_fail = None, e.t
+        for tc, xc in e.candidates:
+            found = model.locate_fault(tc, xc)
+            if found:
+                t_fail = tc
+                break
+        if found:
+            blk, kind, exc = found
+            what = (f"block '{blk}' failed in {kind}() at t = {t_fail:.6g} s: "
+                    f"{type(exc).__name__}: {exc}")
+        else:
+            blk, kind = "?", "?"
+            what = f"a block function failed at t = {e.t:.6g} s: {e}"
+        msg = (f"{model.source + ': ' if model.source else ''}{what}; the result up to "
+               f"t = {traj.t[-1] if traj.t else t0:.6g} s is kept in err.result")
+        error = SimulationError(msg, time=t_fail, block=blk, port=kind)
     except SolverFailure as e:
         error = SimulationError(f"{model.source + ': ' if model.source else ''}{e}", time=e.t)
     wall = _time.perf_counter() - wall0

@@ -14,10 +14,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 FIXED_STEP = ("rk4", "euler")
 ADAPTIVE = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+_ADAPTIVE_CLASSES = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau,
+                     "BDF": BDF, "LSODA": LSODA}
 SOLVERS = FIXED_STEP + ADAPTIVE
 
 Progress = Callable[[float], None]
@@ -26,9 +28,24 @@ Progress = Callable[[float], None]
 class NonFinite(Exception):
     """Raised inside an integration when a state or derivative is NaN or infinite."""
 
-    def __init__(self, t: float, x_good: np.ndarray, t_good: float):
+    def __init__(self, t: float, x_good: np.ndarray, t_good: float,
+                 x_bad: np.ndarray | None = None):
         super().__init__(t)
         self.t, self.x_good, self.t_good = t, x_good, t_good
+        #: the state the failing evaluation was made at (an RK stage, a Newton iterate), if
+        #: it differs from ``x_good``: the value may come from the state, not from the time
+        self.x_bad = x_bad
+
+
+class KernelFault(Exception):
+    """A block function raised inside an integration; ``t``/``x`` say where."""
+
+    def __init__(self, t: float, x: np.ndarray, exc: BaseException,
+                 candidates: list[tuple[float, np.ndarray]] | None = None):
+        super().__init__(f"{type(exc).__name__}: {exc}")
+        self.t, self.x, self.exc = t, x, exc
+        #: (time, state) pairs at which the failing evaluation may have happened
+        self.candidates = candidates or [(t, x)]
 
 
 class SolverFailure(Exception):
@@ -92,56 +109,97 @@ def integrate_fixed(
         if grid[i + 1] in breakpoints:
             t_hi_of[i] = math.nextafter(grid[i + 1], -math.inf)
     stages = 4 if method == "rk4" else 1
-    for i in range(nsteps):
-        t = float(grid[i])
-        h = float(grid[i + 1]) - t
-        t_hi = float(t_hi_of[i])
-        Y = None
-        rhs_into(t, X, k1)
-        if log_mask[i]:
-            Y = outputs(t, X)
-            traj.t.append(t)
-            traj.X.append(X.copy())
-            traj.Y.append(Y.copy() if keep is None else Y[keep])
-        if method == "rk4":
-            th = t + 0.5 * h
-            np.multiply(k1, 0.5 * h, out=xs)
-            xs += X
-            rhs_into(th, xs, k2)
-            np.multiply(k2, 0.5 * h, out=xs)
-            xs += X
-            rhs_into(th, xs, k3)
-            np.multiply(k3, h, out=xs)
-            xs += X
-            rhs_into(t_hi, xs, k4)
-            k2 += k3
-            k2 *= 2.0
-            k1 += k4
-            k1 += k2
-            k1 *= h / 6.0
-            xs[:] = X
-            X += k1
-        else:
-            xs[:] = X
-            k1 *= h
-            X += k1
-        if not isfinite(X).all():
-            traj.n_rhs += (i + 1) * stages
-            traj.n_steps += i + 1
-            raise NonFinite(t + h, xs.copy(), t)
-        if progress is not None and (i & 1023) == 0:
-            now = _time.perf_counter()
-            if now - last_report > 0.25:
-                progress(t)
-                last_report = now
+    t = float(grid[0])
+    try:
+        for i in range(nsteps):
+            t = float(grid[i])
+            h = float(grid[i + 1]) - t
+            t_hi = float(t_hi_of[i])
+            Y = None
+            rhs_into(t, X, k1)
+            if log_mask[i]:
+                Y = outputs(t, X)
+                if not isfinite(Y).all():
+                    # A non-finite output (even one no state depends on) stops the run too.
+                    traj.n_rhs += i * stages
+                    traj.n_steps += i
+                    raise NonFinite(t, X.copy(), float(grid[i - 1]) if i else t)
+                traj.t.append(t)
+                traj.X.append(X.copy())
+                traj.Y.append(Y.copy() if keep is None else Y[keep])
+            if method == "rk4":
+                th = t + 0.5 * h
+                np.multiply(k1, 0.5 * h, out=xs)
+                xs += X
+                rhs_into(th, xs, k2)
+                np.multiply(k2, 0.5 * h, out=xs)
+                xs += X
+                rhs_into(th, xs, k3)
+                np.multiply(k3, h, out=xs)
+                xs += X
+                rhs_into(t_hi, xs, k4)
+                k2 += k3
+                k2 *= 2.0
+                k1 += k4
+                k1 += k2
+                k1 *= h / 6.0
+                xs[:] = X
+                X += k1
+            else:
+                xs[:] = X
+                k1 *= h
+                X += k1
+            if not isfinite(X).all():
+                traj.n_rhs += (i + 1) * stages
+                traj.n_steps += i + 1
+                t_bad, x_bad = _first_bad_stage(rhs_into, method, t, h, t_hi, xs.copy())
+                raise NonFinite(t_bad, xs.copy(), t, X.copy() if x_bad is None else x_bad)
+            if progress is not None and (i & 1023) == 0:
+                now = _time.perf_counter()
+                if now - last_report > 0.25:
+                    progress(t)
+                    last_report = now
+    except (NonFinite, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # a block function raised: say where, keep what was computed
+        # The failing call was one of this step's stages: offer each to the diagnosis.
+        h = float(grid[min(i + 1, nsteps)]) - t if nsteps else 0.0
+        cands = [(t, X.copy()), (t + 0.5 * h, xs.copy()), (float(t_hi_of[i]), xs.copy())]
+        raise KernelFault(t, X.copy(), exc, cands) from exc
     traj.n_rhs += nsteps * stages
     traj.n_steps += nsteps
     t_end = float(grid[-1])
     Y = outputs(t_end, X)
+    if not isfinite(Y).all():
+        raise NonFinite(t_end, X.copy(), float(grid[-2]))
     traj.t.append(t_end)
     traj.X.append(X.copy())
     traj.Y.append(Y.copy() if keep is None else Y[keep])
     return traj
+
+
+def _first_bad_stage(rhs_into: Callable, method: str, t: float, h: float, t_hi: float,
+                     x: np.ndarray) -> tuple[float, np.ndarray | None]:
+    """Re-run a failed fixed step from its start ``x``: where the first non-finite stage is.
+
+    Returns that stage's (time, state), so the failure is diagnosed at the evaluation that
+    produced it (a NaN caused by the state, such as the square root of a negative pressure,
+    does not show at the step's start state). ``(t + h, None)`` if every stage is finite
+    (the sum itself overflowed).
+    """
+    k = np.empty(x.size)
+    if method == "rk4":
+        plan = ((t, 0.0), (t + 0.5 * h, 0.5 * h), (t + 0.5 * h, 0.5 * h), (t_hi, h))
+    else:
+        plan = ((t, 0.0),)
+    prev = np.zeros(x.size)
+    for ts, c in plan:
+        xs = x + c * prev
+        rhs_into(ts, xs, k)
+        if not (np.isfinite(xs).all() and np.isfinite(k).all()):
+            return ts, xs
+        prev = k.copy()
+    return t + h, None
 
 
 def integrate_adaptive(
@@ -156,43 +214,94 @@ def integrate_adaptive(
     max_step: float,
     keep: np.ndarray | None,
     progress: Progress | None = None,
+    traj: Trajectory | None = None,
 ) -> Trajectory:
-    """Adaptive integration piece by piece through ``scipy.integrate.solve_ivp``."""
-    traj = Trajectory()
+    """Adaptive integration piece by piece with scipy's solvers (the ones ``solve_ivp`` uses).
+
+    The solver object is stepped here rather than through ``solve_ivp`` so that the samples
+    of every accepted step are already in ``traj`` when a later evaluation fails: the caller
+    passes ``traj`` in and keeps everything computed up to the failure.
+    """
+    traj = traj if traj is not None else Trajectory()
     X = x0.copy()
     last = [pieces[0][0], x0.copy()]
     isfinite = np.isfinite
+    solver_class = _ADAPTIVE_CLASSES[method]
     for j, (a, b) in enumerate(pieces):
         b_minus = math.nextafter(b, -math.inf)
         final = j == len(pieces) - 1
 
         def fun(t: float, x: np.ndarray, _b=b, _bm=b_minus) -> np.ndarray:
-            d = rhs(t if t < _b else _bm, x)
+            try:
+                d = rhs(t if t < _b else _bm, x)
+            except Exception as exc:  # a block function raised: say where
+                raise KernelFault(t, x.copy(), exc) from exc
             if not (isfinite(d).all() and isfinite(x).all()):
-                raise NonFinite(t, last[1].copy(), last[0])
+                raise NonFinite(t, last[1].copy(), last[0], x.copy())
             return d
+
+        def log(tk: float, xk: np.ndarray, _b=b, _bm=b_minus, _final=final) -> None:
+            try:
+                Y = outputs(tk if (tk < _b or _final) else _bm, xk)
+            except Exception as exc:
+                raise KernelFault(tk, np.array(xk), exc) from exc
+            if not isfinite(Y).all():
+                # A non-finite output (even one no state depends on) stops the run too.
+                raise NonFinite(tk, xk.copy(), last[0])
+            traj.t.append(tk)
+            traj.X.append(xk.copy())
+            traj.Y.append(Y.copy() if keep is None else Y[keep])
 
         mask = (t_log >= a) & ((t_log <= b) if final else (t_log < b))
         te = t_log[mask]
-        # Always ask for b too: the next piece starts from the exact end state.
-        te_all = te if (len(te) and te[-1] == b) else np.append(te, b)
-        sol = solve_ivp(fun, (a, b), X, method=method, t_eval=te_all, rtol=rtol, atol=atol,
-                        max_step=max_step)
-        traj.n_rhs += int(sol.nfev)
-        traj.n_steps += max(len(sol.t), 1)
-        n_log = len(te)
-        for k, tk in enumerate(sol.t[:n_log]):
-            xk = sol.y[:, k]
-            Y = outputs(float(tk) if (tk < b or final) else b_minus, xk)
-            traj.t.append(float(tk))
-            traj.X.append(xk.copy())
-            traj.Y.append(Y.copy() if keep is None else Y[keep])
-            last[0], last[1] = float(tk), xk.copy()
-        if sol.status != 0 or len(sol.t) < len(te_all):
-            tf = float(sol.t[-1]) if len(sol.t) else a
-            raise SolverFailure(f"{method} failed at t = {tf:.6g} s: {sol.message}", tf,
-                                last[1])
-        X = sol.y[:, -1].copy()
+        k = 0
+        while k < len(te) and te[k] <= a:
+            log(float(te[k]), X)
+            k += 1
+        opts = {"rtol": rtol, "atol": atol}
+        solver = solver_class(fun, a, X, b, max_step=max_step, **opts)
+        nfev_done = 0
+        t_resume = -math.inf  # where a narrowed-down restart gets its normal step size back
+        try:
+            while solver.status == "running":
+                try:
+                    message = solver.step()
+                except NonFinite as e:
+                    # A trial stage met NaN/Inf somewhere in (last accepted step, e.t]. Restart
+                    # from the last accepted state with steps an eighth of that gap: this
+                    # locates the failure time (and logs every sample before it) in a few
+                    # rounds, or steps around a value met only while overshooting.
+                    t_ok, gap = float(solver.t), float(e.t) - float(solver.t)
+                    if not gap > 1e-9 * max(1.0, abs(t_ok)):
+                        raise
+                    nfev_done += int(solver.nfev)
+                    h = gap / 8.0
+                    solver = solver_class(fun, t_ok, solver.y.copy(), b, first_step=h,
+                                          max_step=min(max_step, h), **opts)
+                    t_resume = float(e.t)
+                    continue
+                if solver.status == "failed":
+                    raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {message}",
+                                        float(solver.t), solver.y.copy())
+                traj.n_steps += 1
+                t_new = float(solver.t)
+                last[0], last[1] = t_new, solver.y.copy()
+                k_end = int(np.searchsorted(te, t_new, side="right"))
+                if k_end > k:
+                    dense = solver.dense_output()
+                    for tk in te[k:k_end]:
+                        tk = float(tk)
+                        log(tk, solver.y if tk == t_new else np.asarray(dense(tk)))
+                    k = k_end
+                if t_new > t_resume > -math.inf and solver.status == "running":
+                    # Past the trouble without meeting it again: normal step sizes again.
+                    nfev_done += int(solver.nfev)
+                    solver = solver_class(fun, t_new, solver.y.copy(), b, max_step=max_step,
+                                          **opts)
+                    t_resume = -math.inf
+        finally:
+            traj.n_rhs += nfev_done + int(solver.nfev)
+        X = solver.y.copy()
         last[0], last[1] = b, X.copy()
         if progress is not None:
             progress(b)

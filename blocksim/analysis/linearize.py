@@ -120,7 +120,9 @@ def linearize(
         input_values: values of exposed inputs at the operating point.
         eps: relative step of the central differences.
 
-    States, inputs and outputs of the returned system carry the diagram's names.
+    States, inputs and outputs of the returned system carry the diagram's names; in input
+    and output names the '.' is written '_' (``"plant_y"``), as python-control does not
+    allow dots there.
     """
     import control
 
@@ -168,8 +170,24 @@ def linearize(
             and np.all(np.isfinite(D))):
         raise DiagramError(f"linearize: non-finite derivatives at the operating point of "
                            f"'{model.name}' (check the state and parameters)")
-    return control.ss(A, B, C, D, states=list(model.state_names), inputs=iomap.names,
-                      outputs=ynames, name=name or model.name)
+    return control.ss(A, B, C, D, states=list(model.state_names),
+                      inputs=control_labels(iomap.names, "input"),
+                      outputs=control_labels(ynames, "output"), name=name or model.name)
+
+
+def control_labels(names: Sequence[str], kind: str) -> list[str]:
+    """Input/output names as python-control accepts them: ``"plant.y[1]"`` -> ``"plant_y[1]"``.
+
+    python-control refuses a '.' in input and output names (there it means
+    ``subsystem.signal``), so the block/port separator becomes its own delimiter ``_``. State
+    names may keep their dots.
+    """
+    labels = [n.replace(".", "_") for n in names]
+    if len(set(labels)) < len(labels):
+        dup = sorted({a for a in labels if labels.count(a) > 1})
+        raise DiagramError(f"linearize: {kind} names {dup} coincide once '.' is written '_' "
+                           "(python-control does not allow '.' in signal names); rename a block")
+    return labels
 
 
 def _input_sources(model: CompiledModel, iomap: IOMap) -> np.ndarray:
