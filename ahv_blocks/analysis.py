@@ -94,17 +94,20 @@ def report(params: str) -> str:
     tr = M.trim(M.AHVParams.named(params), V=4590.0, h=33528.0)
     rows = [f"### Parameter set `{params}`", "",
             f"Trim: alpha = {tr.alpha:.6f} rad, beta = {tr.beta:.6f}, "
-            f"delta_e = {tr.delta_e:.6f} rad (residual {tr.residual:.1e}).", "",
+            f"delta_e = {tr.delta_e:.6f} rad (trim residual "
+            f"{'below 1e-12' if tr.residual < 1e-12 else format(tr.residual, '.1e')}).", "",
             "| mode | poles | natural frequency [rad/s] | damping | dominant states |",
             "|---|---|---|---|---|"]
     for m in classify_modes(np.asarray(sys.A)):
         poles = ", ".join(_fmt(p) for p in m.poles)
-        rows.append(f"| {m.name} | {poles} | {m.wn:.4g} | {m.zeta:.4g} | "
-                    f"{', '.join(m.dominant)} |")
+        wn, zeta = (f"{m.wn:.4g}", f"{m.zeta:.4g}") if m.wn > 1e-9 else ("0", "-")
+        rows.append(f"| {m.name} | {poles} | {wn} | {zeta} | {', '.join(m.dominant)} |")
     return "\n".join(rows) + "\n"
 
 
 def _fmt(p: complex) -> str:
+    if abs(p) < 1e-9:
+        return "0"  # a neutral mode: what is left is round-off, different on every machine
     if abs(p.imag) < 1e-12:
         return f"{p.real:.5g}"
     return f"{p.real:.5g} {'+' if p.imag >= 0 else '-'} {abs(p.imag):.5g}j"

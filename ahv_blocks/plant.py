@@ -195,3 +195,21 @@ class LumpedDisturbance(Block):
         top_h = ct[8] + ct[11] * b0 + ct[12] * b1
         nominal = np.array([ct[1], ct[2], top_v, ct[4], ct[5], ct[6], top_h])
         return J @ u[7:14] - nominal
+
+
+class TrimInput(Block):
+    """The trim input ``u = [beta_c, delta_e]`` of a parameter set at ``V0, h0`` (constant).
+
+    Holds the open-loop plant at its operating point, e.g. for ``blocksim linearize``.
+    """
+
+    def __init__(self, params: Any = "paper", V0: float = 4590.0, h0: float = 33528.0):
+        ap = resolve_params(params)
+        ap.validate()
+        self.trim_point = M.trim(ap, V=V0, h=h0)
+        super().__init__(outputs={"u": Port((2,), reads=())},
+                         params={"u_trim": np.asarray(self.trim_point.u, dtype=float)})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return p

@@ -12,7 +12,7 @@ from .decoupling import ControlEffect, Decoupling
 from .disturbances import ChannelDisturbance, UncertaintySchedule
 from .dsc import DSCStage
 from .ndo import NDO
-from .plant import ChannelLinearization, LumpedDisturbance, Plant
+from .plant import ChannelLinearization, LumpedDisturbance, Plant, TrimInput
 from .td import TD
 
 #: Diagram-file type name -> block class.
@@ -20,6 +20,7 @@ BLOCK_TYPES: dict[str, type] = {
     "ahv.Plant": Plant,
     "ahv.ChannelLinearization": ChannelLinearization,
     "ahv.LumpedDisturbance": LumpedDisturbance,
+    "ahv.TrimInput": TrimInput,
     "ahv.TD": TD,
     "ahv.NDO": NDO,
     "ahv.DSCStage": DSCStage,

@@ -14,7 +14,7 @@ from ahv_blocks.decoupling import ControlEffect, Decoupling, condition_2x2
 from ahv_blocks.disturbances import ChannelDisturbance, UncertaintySchedule
 from ahv_blocks.dsc import DSCStage
 from ahv_blocks.ndo import NDO
-from ahv_blocks.plant import ChannelLinearization, LumpedDisturbance, Plant
+from ahv_blocks.plant import ChannelLinearization, LumpedDisturbance, Plant, TrimInput
 from ahv_blocks.registry import BLOCK_TYPES
 from ahv_blocks.td import TD
 from blocksim.library import Constant, Expression
@@ -34,6 +34,7 @@ HARNESS = {
                                                               u_scale=0.01)),
     "ahv.LumpedDisturbance": (LumpedDisturbance(), dict(u_nominal={"x": X0, "u": U0},
                                                         u_scale=0.01)),
+    "ahv.TrimInput": (TrimInput(), {}),
     "ahv.TD": (TD(Gamma=2.0), {}),
     "ahv.NDO": (NDO(Gamma=5.0), {}),
     "ahv.DSCStage": (DSCStage(1.5, 0.1), {}),
