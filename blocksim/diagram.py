@@ -18,7 +18,7 @@ from .block import Block
 from .errors import DiagramError, suggest
 from .ports import Port, shape_str, shapes_compatible, units_compatible
 
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\Z")
 _ENDPOINT = re.compile(
     r"^\s*(?P<block>[A-Za-z_][A-Za-z0-9_]*)\.(?P<port>[A-Za-z_][A-Za-z0-9_]*)"
     r"\s*(?:\[\s*(?P<sel>[^\]]*)\])?\s*$"
@@ -108,7 +108,7 @@ def parse_endpoint(text: str, where: str = "") -> Endpoint:
     m = _ENDPOINT.match(text)
     if not m:
         raise DiagramError(
-            f"{where + ': ' if where else ''}bad endpoint {text!r}: expected 'block.port' "
+            f"{where + ': ' if where else ''}bad endpoint {text.strip()!r}: expected 'block.port' "
             "or 'block.port[index]'"
         )
     sel = m.group("sel")

@@ -227,6 +227,7 @@ def integrate_adaptive(
     last = [pieces[0][0], x0.copy()]
     isfinite = np.isfinite
     solver_class = _ADAPTIVE_CLASSES[method]
+    last_report = _time.perf_counter()
     for j, (a, b) in enumerate(pieces):
         b_minus = math.nextafter(b, -math.inf)
         final = j == len(pieces) - 1
@@ -284,6 +285,11 @@ def integrate_adaptive(
                     raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {message}",
                                         float(solver.t), solver.y.copy())
                 traj.n_steps += 1
+                if progress is not None:
+                    now = _time.perf_counter()
+                    if now - last_report > 0.25:
+                        progress(float(solver.t))
+                        last_report = now
                 t_new = float(solver.t)
                 last[0], last[1] = t_new, solver.y.copy()
                 k_end = int(np.searchsorted(te, t_new, side="right"))

@@ -170,9 +170,19 @@ def linearize(
             and np.all(np.isfinite(D))):
         raise DiagramError(f"linearize: non-finite derivatives at the operating point of "
                            f"'{model.name}' (check the state and parameters)")
-    return control.ss(A, B, C, D, states=list(model.state_names),
-                      inputs=control_labels(iomap.names, "input"),
-                      outputs=control_labels(ynames, "output"), name=name or model.name)
+    # control.StateSpace (not control.ss, which loses the shape of an empty B or D) so that
+    # a diagram linearised with no inputs (or no outputs) still gives a system: its A.
+    try:
+        return control.StateSpace(A, B, C, D, states=list(model.state_names),
+                                  inputs=control_labels(iomap.names, "input"),
+                                  outputs=control_labels(ynames, "output"),
+                                  name=name or model.name)
+    except control.ControlDimension as e:
+        # python-control 0.10 turns an empty (1, 0) matrix into (0, 0): a one-state system
+        # without inputs or outputs cannot be represented there.
+        raise DiagramError(
+            f"linearize: python-control cannot represent this {n}-state system with {m} inputs "
+            f"and {q} outputs ({e}); name at least one input port and one output") from None
 
 
 def control_labels(names: Sequence[str], kind: str) -> list[str]:

@@ -1,0 +1,674 @@
+"""Drawing a diagram from the model itself: DOT text, or PNG/SVG/PDF through matplotlib.
+
+No Graphviz is needed. The picture is laid out left to right in layers, one diagram level at a
+time: at each level the children (blocks and subsystems) are layered with networkx (longest
+path over the wire graph with feedback edges set aside), ordered within a layer by the
+barycentre heuristic, and a subsystem is drawn as a shaded cluster holding its own level's
+layout. A ``[layout]`` table (``name = [column, row]``) overrides the automatic positions.
+Blocks show their name, type and port names; wires are arrows from output port to input port,
+feedback wires run below the level, and element selections (``x[4]``) label their wire.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import networkx as nx
+
+from ..block import Block
+from ..diagram import Diagram, Endpoint
+from ..results import atomic_path
+from . import registry
+
+# Geometry in points (the figure is drawn 1:1, 72 points per inch).
+PORT_H = 15.0
+HEADER = 30.0
+GAP_X = 62.0
+GAP_Y = 30.0
+PAD = 16.0
+TITLE = 18.0
+TERM_W, TERM_H = 46.0, 18.0
+BACK_STEP = 5.0
+CHAR = 5.6  # width of one character at the port-label font size
+
+COLORS = {"source": "#e2f0dd", "stateful": "#fde8cc", "static": "#dde7f6",
+          "collapsed": "#e9e1f5", "terminal": "#ffffff"}
+
+
+@dataclass
+class Item:
+    """A box at one level: a block, a subsystem (cluster or collapsed), or a terminal."""
+
+    name: str
+    kind: str  # "block" | "cluster" | "collapsed" | "in" | "out"
+    w: float
+    h: float
+    ins: list[str] = field(default_factory=list)
+    outs: list[str] = field(default_factory=list)
+    type_name: str = ""
+    color: str = COLORS["static"]
+    sub: Level | None = None
+    x: float = 0.0
+    y: float = 0.0
+    layer: float = 0.0
+    order: float = 0.0
+
+
+@dataclass
+class Level:
+    """The layout of one diagram level, in coordinates relative to its own origin."""
+
+    diagram: Diagram
+    prefix: str
+    items: dict[str, Item]
+    w: float = 0.0
+    h: float = 0.0
+    back: int = 0
+    x: float = 0.0
+    y: float = 0.0
+
+
+def _type_of(b: Block) -> str:
+    return registry.type_name_of(b) or b.type_name
+
+
+def _block_item(name: str, b: Block | Diagram, kind: str) -> Item:
+    ins, outs = list(b.input_ports), list(b.output_ports)
+    if isinstance(b, Diagram):
+        tname, color = "subsystem", COLORS["collapsed"]
+    else:
+        tname = _type_of(b)
+        color = (COLORS["source"] if not ins else COLORS["stateful"] if b.n_states
+                 else COLORS["static"])
+    li = max((len(p) for p in ins), default=0)
+    lo = max((len(p) for p in outs), default=0)
+    w = max(84.0, 7.2 * len(name) + 16, 6.2 * len(tname) + 16, CHAR * (li + lo) + 34)
+    h = HEADER + PORT_H * max(len(ins), len(outs), 1) + 4
+    return Item(name, kind, w, h, ins, outs, tname, color)
+
+
+def layout_level(d: Diagram, prefix: str = "", depth: int | None = None,
+                 positions: Mapping[str, Any] | None = None) -> Level:
+    """Lay out diagram ``d`` (recursively into subsystems down to ``depth`` levels)."""
+    items: dict[str, Item] = {}
+    for name in d.exposed_inputs:
+        items[f"@in.{name}"] = Item(name, "in", TERM_W + CHAR * max(0, len(name) - 5), TERM_H,
+                                    outs=[name], color=COLORS["terminal"])
+    for name, child in d.blocks.items():
+        if isinstance(child, Diagram) and (depth is None or depth > 0):
+            sub = layout_level(child, f"{prefix}{name}.", None if depth is None else depth - 1,
+                               child.meta.get("layout"))
+            it = Item(name, "cluster", sub.w, sub.h, list(child.input_ports),
+                      list(child.output_ports), _cluster_title(child), sub=sub)
+            items[name] = it
+        else:
+            items[name] = _block_item(name, child, "collapsed" if isinstance(child, Diagram)
+                                      else "block")
+    for name in d.exposed_outputs:
+        items[f"@out.{name}"] = Item(name, "out", TERM_W + CHAR * max(0, len(name) - 5), TERM_H,
+                                     ins=[name], color=COLORS["terminal"])
+
+    g = nx.DiGraph()
+    g.add_nodes_from(items)
+    for a, b, delay in _level_edges(d):
+        if a != b:
+            # An edge is a "delay" only if every wire on it leaves a state-only output.
+            g.add_edge(a, b, delay=delay and g.get_edge_data(a, b, {}).get("delay", True))
+    dag, back = _feedback(g, list(items))
+    layer = _layers(dag, items)
+    pos = dict(positions or {})
+    for k, it in items.items():
+        key = it.name if it.kind in ("in", "out") else k
+        given = pos.get(key)
+        if isinstance(given, (list, tuple)) and len(given) == 2:
+            it.layer, it.order = float(given[0]), float(given[1])
+        else:
+            it.layer = float(layer[k])
+    _order(dag, items, {k for k in items if (items[k].name if items[k].kind in ("in", "out")
+                                                 else k) in pos})
+    _place_terminals(g, items, pos)
+    lv = Level(d, prefix, items, back=len(back))
+    _coordinates(lv, {k for k in items if (items[k].name if items[k].kind in ("in", "out")
+                                           else k) in pos})
+    return lv
+
+
+def _cluster_title(d: Diagram) -> str:
+    src = d.meta.get("file_ref") or d.meta.get("subsystem") or d.name
+    return f"{d.name}" if src == d.name else f"{src}"
+
+
+def _state_only(child: Block | Diagram, port: str) -> bool:
+    return isinstance(child, Block) and port in child.output_ports and not child.reads(port)
+
+
+def _level_edges(d: Diagram) -> list[tuple[str, str, bool]]:
+    """(source item, destination item, leaves a state-only output) per connection."""
+    edges = [(w.src.block, w.dst.block, _state_only(d.blocks[w.src.block], w.src.port))
+             for w in d.wires]
+    for name, e in d.exposed_inputs.items():
+        edges += [(f"@in.{name}", t.block, False) for t in e.targets]
+    for name, e in d.exposed_outputs.items():
+        edges.append((e.source.block, f"@out.{name}", False))
+    return edges
+
+
+def _feedback(g: nx.DiGraph, order: list[str]) -> tuple[nx.DiGraph, set[tuple[str, str]]]:
+    """Split edges into a left-to-right DAG and the feedback edges drawn backwards.
+
+    In a block diagram every loop passes through a state (an integrator, a plant, a filter):
+    wires leaving state-only outputs are where loops can be cut without drawing an
+    instantaneous signal backwards. So the wires that feed through set the order (declaration
+    order breaks ties), and a state-output wire is drawn forward when it agrees with that
+    order, as feedback otherwise.
+    """
+    rank = {n: i for i, n in enumerate(order)}
+    instant = nx.DiGraph()
+    instant.add_nodes_from(g.nodes)
+    instant.add_edges_from((a, b) for a, b, dl in g.edges(data="delay") if not dl)
+    instant, back = _acyclic(instant, order)
+    pos = {n: i for i, n in enumerate(nx.lexicographical_topological_sort(instant,
+                                                                          key=rank.get))}
+    dag = nx.DiGraph(instant)
+    for a, b, dl in g.edges(data="delay"):
+        if dl:
+            if pos[a] < pos[b]:
+                dag.add_edge(a, b)
+            else:
+                back.add((a, b))
+    return dag, back
+
+
+def _acyclic(g: nx.DiGraph, order: list[str]) -> tuple[nx.DiGraph, set[tuple[str, str]]]:
+    """Drop feedback edges found by a depth-first search that starts at the sources."""
+    rank = {n: i for i, n in enumerate(order)}
+    starts = sorted(g.nodes, key=lambda n: (g.in_degree(n) > 0, not n.startswith("@in."),
+                                            rank[n]))
+    state: dict[str, int] = {}
+    back: set[tuple[str, str]] = set()
+    for s in starts:
+        if s in state:
+            continue
+        stack = [(s, iter(sorted(g.successors(s), key=rank.get)))]
+        state[s] = 1
+        while stack:
+            node, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                state[node] = 2
+                stack.pop()
+                continue
+            if state.get(nxt) == 1:
+                back.add((node, nxt))
+            elif nxt not in state:
+                state[nxt] = 1
+                stack.append((nxt, iter(sorted(g.successors(nxt), key=rank.get))))
+    dag = nx.DiGraph()
+    dag.add_nodes_from(g.nodes)
+    dag.add_edges_from(e for e in g.edges if e not in back)
+    return dag, back
+
+
+def _layers(dag: nx.DiGraph, items: dict[str, Item]) -> dict[str, int]:
+    layer: dict[str, int] = {}
+    for n in nx.topological_sort(dag):
+        preds = [layer[p] + 1 for p in dag.predecessors(n)]
+        layer[n] = max(preds, default=0)
+    has_in = any(it.kind == "in" for it in items.values())
+    for k, it in items.items():
+        if it.kind == "in":
+            layer[k] = 0
+        elif has_in:
+            layer[k] = max(layer[k], 1)
+    # Sources (no inputs) go just before their first consumer rather than all in column 0:
+    # a disturbance is then drawn next to the sum it enters.
+    for n in reversed(list(nx.topological_sort(dag))):
+        if items[n].kind == "block" and dag.in_degree(n) == 0 and dag.out_degree(n) > 0:
+            layer[n] = max(layer[n], min(layer[s] for s in dag.successors(n)) - 1)
+    inner = [layer[k] for k, it in items.items() if it.kind != "out"]
+    last = max(inner, default=0) + 1
+    for k, it in items.items():
+        if it.kind == "out":
+            layer[k] = last
+    return layer
+
+
+def _order(dag: nx.DiGraph, items: dict[str, Item], fixed: set[str]) -> None:
+    """Order items within each layer by the barycentre of their neighbours (a few sweeps)."""
+    layers: dict[float, list[str]] = {}
+    for k in items:
+        if k not in fixed:
+            layers.setdefault(items[k].layer, []).append(k)
+    for ks in layers.values():
+        for i, k in enumerate(ks):
+            items[k].order = float(i)
+    keys = sorted(layers)
+    for sweep in range(4):
+        seq = keys if sweep % 2 == 0 else list(reversed(keys))
+        for lk in seq:
+            ks = layers[lk]
+            nbrs = dag.predecessors if sweep % 2 == 0 else dag.successors
+
+            def bary(k: str, nbrs=nbrs) -> float:
+                vals = [items[n].order for n in nbrs(k)]
+                return sum(vals) / len(vals) if vals else items[k].order
+
+            ks.sort(key=lambda k: (bary(k), items[k].order))
+            for i, k in enumerate(ks):
+                items[k].order = float(i)
+    if fixed:
+        # Automatic items go below the ones placed by hand.
+        top = max((items[k].order for k in fixed), default=-1.0) + 1
+        for k in items:
+            if k not in fixed:
+                items[k].order += top
+
+
+def _place_terminals(g: nx.DiGraph, items: dict[str, Item], pos: Mapping[str, Any]) -> None:
+    """Exposed ports sit left (inputs) and right (outputs) of everything, beside their blocks.
+
+    Done after ordering so that hand-placed ``[layout]`` columns cannot put a block left of
+    the input that feeds it.
+    """
+    inner = [it for it in items.values() if it.kind not in ("in", "out")]
+    lo = min((it.layer for it in inner), default=0.0)
+    hi = max((it.layer for it in inner), default=0.0)
+    taken: dict[float, set[float]] = {}
+    for k, it in items.items():
+        if it.kind not in ("in", "out") or it.name in pos:
+            continue
+        it.layer = lo - 1 if it.kind == "in" else hi + 1
+        nbrs = [items[n].order for n in (*g.successors(k), *g.predecessors(k))
+                if items[n].kind not in ("in", "out")]
+        row = float(round(sum(nbrs) / len(nbrs))) if nbrs else 0.0
+        used = taken.setdefault(it.layer, set())
+        while row in used:
+            row += 1.0
+        used.add(row)
+        it.order = row
+
+
+def _port_offset(it: Item, port: str, side: str) -> float:
+    """Height of port ``port`` below the top of ``it`` (before absolute placement)."""
+    if it.kind in ("in", "out"):
+        return it.h / 2
+    if it.kind == "cluster" and it.sub is not None:
+        t = it.sub.items.get(f"@{side}.{port}")
+        return t.y + t.h / 2 if t is not None else it.h / 2
+    names = it.ins if side == "in" else it.outs
+    i = names.index(port) if port in names else 0
+    return HEADER + PORT_H * (i + 0.5)
+
+
+def _links(d: Diagram) -> list[tuple[str, str, str, str]]:
+    """(src item, src port, dst item, dst port) for every connection drawn at this level."""
+    out = [(w.src.block, w.src.port, w.dst.block, w.dst.port) for w in d.wires]
+    for name, e in d.exposed_inputs.items():
+        out += [(f"@in.{name}", name, t.block, t.port) for t in e.targets]
+    for name, e in d.exposed_outputs.items():
+        out.append((e.source.block, e.source.port, f"@out.{name}", name))
+    return out
+
+
+def _coordinates(lv: Level, fixed: set[str] | None = None) -> None:
+    """Columns from the layers; in each column, boxes in their order, each pulled to the
+    height of the ports that feed it (so a signal path runs straight) and pushed down only as
+    far as needed to clear the box above."""
+    items = lv.items
+    fixed = fixed or set()
+    layers = sorted({it.layer for it in items.values()})
+    col_w = {lk: max(it.w for it in items.values() if it.layer == lk) for lk in layers}
+    x, col_x = PAD, {}
+    for lk in layers:
+        col_x[lk] = x
+        x += col_w[lk] + GAP_X
+    for it in items.values():
+        it.x = col_x[it.layer] if it.kind == "out" else \
+            col_x[it.layer] + (col_w[it.layer] - it.w) / 2
+    links = [(a, _port_offset(items[a], pa, "out"), b, _port_offset(items[b], pb, "in"))
+             for a, pa, b, pb in _links(lv.diagram) if a in items and b in items]
+    row_unit = max((it.h for it in items.values()), default=0.0) + GAP_Y
+    top = PAD + TITLE
+    placed: set[str] = set()
+
+    def stack(lk: float, want: dict[str, float]) -> None:
+        y = top
+        for k in sorted((k for k, it in items.items() if it.layer == lk),
+                        key=lambda k: items[k].order):
+            it = items[k]
+            if k in fixed:
+                goal = top + it.order * row_unit
+            else:
+                goal = want.get(k, y)
+            it.y = max(goal, y)
+            y = it.y + it.h + GAP_Y
+            placed.add(k)
+
+    for lk in layers:  # left to right: follow the inputs
+        want: dict[str, float] = {}
+        for k in (k for k, it in items.items() if it.layer == lk):
+            ys = sorted(items[a].y + oa - ob for a, oa, b, ob in links
+                        if b == k and a in placed and items[a].layer < lk)
+            if ys:
+                want[k] = ys[len(ys) // 2]
+        stack(lk, want)
+    for lk in reversed(layers):  # right to left: sources line up with what they feed
+        want = {}
+        for k in (k for k, it in items.items() if it.layer == lk):
+            if any(b == k and items[a].layer < lk for a, _, b, _ in links):
+                want[k] = items[k].y
+                continue
+            ys = sorted(items[b].y + ob - oa for a, oa, b, ob in links
+                        if a == k and items[b].layer > lk)
+            want[k] = ys[len(ys) // 2] if ys else items[k].y
+        stack(lk, want)
+    low = min(it.y for it in items.values()) if items else top
+    for it in items.values():
+        it.y += top - low
+    bottom = max((it.y + it.h for it in items.values()), default=top)
+    lv.w = x - GAP_X + PAD
+    lv.h = bottom + PAD + lv.back * BACK_STEP + (8 if lv.back else 0)
+
+
+def route_back(x1: float, y1: float, x2: float, y2: float, low: float, boxes: list[Item],
+               lanes: list[tuple[float, float, float]]) -> list[tuple[float, float]]:
+    """Polyline of a feedback wire: right, down under every box in its way, left, up, in."""
+    m1, m2 = 10 + 3 * (len(lanes) % 4), 10 + 3 * (len(lanes) % 4)
+    xa, xb = min(x2 - m2, x1 + m1), max(x2 - m2, x1 + m1)
+    yb = low + 8
+    moved = True
+    while moved:
+        moved = False
+        for it in boxes:
+            if it.x - 2 <= xb and it.x + it.w + 2 >= xa and it.y - 3 <= yb <= it.y + it.h + 3:
+                yb, moved = it.y + it.h + 8, True
+        for ly, la, lb in lanes:
+            if la <= xb and lb >= xa and abs(ly - yb) < BACK_STEP - 0.5:
+                yb, moved = ly + BACK_STEP, True
+    lanes.append((yb, xa, xb))
+    return [(x1, y1), (x1 + m1, y1), (x1 + m1, yb), (x2 - m2, yb), (x2 - m2, y2), (x2, y2)]
+
+
+def place(lv: Level, x0: float = 0.0, y0: float = 0.0) -> None:
+    """Fix absolute positions (items of sub-levels are relative to their cluster)."""
+    lv.x, lv.y = x0, y0
+    for it in lv.items.values():
+        it.x += x0
+        it.y += y0
+        if it.sub is not None:
+            place(it.sub, it.x, it.y)
+
+
+# -- anchors ------------------------------------------------------------------------------------
+def _port_y(it: Item, names: list[str], port: str) -> float:
+    i = names.index(port) if port in names else 0
+    return it.y + HEADER + PORT_H * (i + 0.5)
+
+
+def out_anchor(lv: Level, block: str, port: str) -> tuple[float, float]:
+    """Absolute point where output ``block.port`` of level ``lv`` leaves."""
+    it = lv.items[block]
+    if it.kind == "cluster" and it.sub is not None:
+        t = it.sub.items[f"@out.{port}"]
+        return t.x + t.w, t.y + t.h / 2
+    if it.kind == "in":
+        return it.x + it.w, it.y + it.h / 2
+    return it.x + it.w, _port_y(it, it.outs, port)
+
+
+def in_anchor(lv: Level, block: str, port: str) -> tuple[float, float]:
+    """Absolute point where input ``block.port`` of level ``lv`` is entered."""
+    it = lv.items[block]
+    if it.kind == "cluster" and it.sub is not None:
+        t = it.sub.items[f"@in.{port}"]
+        return t.x, t.y + t.h / 2
+    if it.kind == "out":
+        return it.x, it.y + it.h / 2
+    return it.x, _port_y(it, it.ins, port)
+
+
+def _sel_label(ep: Endpoint) -> str:
+    if ep.sel is None:
+        return ""
+    text = ep.text or ""
+    return text[text.index("["):] if "[" in text else f"[{','.join(map(str, ep.sel))}]"
+
+
+WireGeom = tuple[tuple[float, float], tuple[float, float], str, str, float]
+
+
+def level_wires(lv: Level) -> list[WireGeom]:
+    """(start, end, label at start, label at end, lowest bottom of the two boxes) per wire."""
+    d = lv.diagram
+    out = []
+
+    def bottom(*names: str) -> float:
+        return max(lv.items[n].y + lv.items[n].h for n in names)
+
+    for w in d.wires:
+        out.append((out_anchor(lv, w.src.block, w.src.port), in_anchor(lv, w.dst.block,
+                                                                         w.dst.port),
+                    _sel_label(w.src), _sel_label(w.dst), bottom(w.src.block, w.dst.block)))
+    for name, e in d.exposed_inputs.items():
+        for t in e.targets:
+            out.append((out_anchor(lv, f"@in.{name}", name), in_anchor(lv, t.block, t.port),
+                        "", _sel_label(t), bottom(f"@in.{name}", t.block)))
+    for name, e in d.exposed_outputs.items():
+        out.append((out_anchor(lv, e.source.block, e.source.port),
+                    in_anchor(lv, f"@out.{name}", name), _sel_label(e.source), "",
+                    bottom(e.source.block, f"@out.{name}")))
+    return out
+
+
+def _levels(lv: Level) -> list[Level]:
+    out = [lv]
+    for it in lv.items.values():
+        if it.sub is not None:
+            out += _levels(it.sub)
+    return out
+
+
+# -- matplotlib ---------------------------------------------------------------------------------
+def render(diagram: Diagram, path: str | os.PathLike, *, depth: int | None = None,
+           title: str | None = None, dpi: int = 110) -> Path:
+    """Draw ``diagram`` to ``path`` (``.png``, ``.svg`` or ``.pdf``), atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
+    from matplotlib.path import Path as MPath
+
+    path = Path(path)
+    root = layout_level(diagram, "", depth, diagram.meta.get("layout"))
+    place(root, 0.0, 0.0)
+    wires = wire_paths(root)
+    head = 26.0
+    # Feedback lanes of the top level may run below the last box: make room for them.
+    low = max((y for verts, *_ in wires for _, y in verts), default=0.0)
+    W, H = root.w, max(root.h, low + PAD) + head
+    with matplotlib.rc_context({"svg.fonttype": "none", "font.family": "DejaVu Sans"}):
+        fig = plt.figure(figsize=(max(W, 200) / 72, max(H, 120) / 72))
+        ax = fig.add_axes((0, 0, 1, 1))
+        ax.set_xlim(0, max(W, 200))
+        ax.set_ylim(max(H, 120) - head, -head)
+        ax.axis("off")
+        ax.text(PAD, -head / 2, title or _root_title(diagram), fontsize=11, weight="bold",
+                va="center")
+
+        def draw_level(lv: Level, depth_no: int) -> None:
+            for it in lv.items.values():
+                if it.kind == "cluster" and it.sub is not None:
+                    shade = ("#f4f4f4", "#e9eef4", "#f1ebe3")[depth_no % 3]
+                    ax.add_patch(FancyBboxPatch((it.x, it.y), it.w, it.h,
+                                                boxstyle="round,pad=0,rounding_size=8",
+                                                fc=shade, ec="#8a8a8a", lw=1.0, ls="--",
+                                                zorder=1 + depth_no))
+                    ax.text(it.x + 8, it.y + 12, f"{it.name}  ({it.type_name})", fontsize=8.5,
+                            weight="bold", color="#444", va="center", zorder=2 + depth_no)
+                    draw_level(it.sub, depth_no + 1)
+                elif it.kind in ("in", "out"):
+                    ax.add_patch(FancyBboxPatch((it.x, it.y), it.w, it.h,
+                                                boxstyle="round,pad=0,rounding_size=9",
+                                                fc=it.color, ec="#555", lw=0.9, zorder=5))
+                    ax.text(it.x + it.w / 2, it.y + it.h / 2, it.name, fontsize=7.5,
+                            ha="center", va="center", zorder=6)
+                else:
+                    ax.add_patch(FancyBboxPatch((it.x, it.y), it.w, it.h,
+                                                boxstyle="round,pad=0,rounding_size=3",
+                                                fc=it.color, ec="#34495e", lw=1.0, zorder=5))
+                    ax.text(it.x + it.w / 2, it.y + 10, it.name, fontsize=8.5, weight="bold",
+                            ha="center", va="center", zorder=6)
+                    ax.text(it.x + it.w / 2, it.y + 21, it.type_name, fontsize=7,
+                            style="italic", color="#555", ha="center", va="center", zorder=6)
+                    for p in it.ins:
+                        ax.text(it.x + 4, _port_y(it, it.ins, p), p, fontsize=6.5,
+                                ha="left", va="center", color="#223", zorder=6)
+                    for p in it.outs:
+                        ax.text(it.x + it.w - 4, _port_y(it, it.outs, p), p, fontsize=6.5,
+                                ha="right", va="center", color="#223", zorder=6)
+
+        draw_level(root, 0)
+        for verts, curved, (x1, y1), (x2, y2), la, lb in wires:
+            codes = ([MPath.MOVETO, MPath.CURVE4, MPath.CURVE4, MPath.CURVE4] if curved
+                     else [MPath.MOVETO] + [MPath.LINETO] * (len(verts) - 1))
+            ax.add_patch(FancyArrowPatch(path=MPath(verts, codes), arrowstyle="-|>",
+                                         mutation_scale=8, lw=0.9, color="#2c3e50",
+                                         zorder=20, shrinkA=0, shrinkB=0))
+            if la:
+                ax.text(x1 + 3, y1 - 3, la, fontsize=6.5, color="#a0522d", ha="left",
+                        va="bottom", zorder=21)
+            if lb:
+                ax.text(x2 - 3, y2 - 3, lb, fontsize=6.5, color="#a0522d", ha="right",
+                        va="bottom", zorder=21)
+        suffix = path.suffix.lower().lstrip(".") or "png"
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=suffix, dpi=dpi)
+        plt.close(fig)
+    return path
+
+
+def wire_paths(root: Level) -> list[tuple[list[tuple[float, float]], bool, tuple[float, float],
+                                          tuple[float, float], str, str]]:
+    """Every wire as (vertices, curved?, start, end, start label, end label)."""
+    out = []
+    for lv in _levels(root):
+        # Feedback wires run under every box in their way, each in a lane of its own.
+        lanes: list[tuple[float, float, float]] = []
+        boxes = list(lv.items.values())
+        for (x1, y1), (x2, y2), la, lb, low in level_wires(lv):
+            if x2 > x1 + 8:
+                dx = max((x2 - x1) * 0.45, 12)
+                verts = [(x1, y1), (x1 + dx, y1), (x2 - dx, y2), (x2, y2)]
+                out.append((verts, True, (x1, y1), (x2, y2), la, lb))
+            else:
+                verts = route_back(x1, y1, x2, y2, low, boxes, lanes)
+                out.append((verts, False, (x1, y1), (x2, y2), la, lb))
+    return out
+
+
+def _root_title(d: Diagram) -> str:
+    desc = d.meta.get("description")
+    return f"{d.name} — {desc}" if desc else d.name
+
+
+# -- DOT ------------------------------------------------------------------------------------------
+def _q(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _rec(s: str) -> str:
+    out = s
+    for ch in "\\{}|<>\"":
+        out = out.replace(ch, "\\" + ch)
+    return out
+
+
+def to_dot(diagram: Diagram, *, depth: int | None = None) -> str:
+    """Graphviz DOT text: record nodes with ports, subsystems as clusters."""
+    lines = ["digraph " + _q(diagram.name) + " {", "  rankdir=LR;",
+             '  node [shape=record, fontname="Helvetica", fontsize=10, style=filled];',
+             '  edge [fontname="Helvetica", fontsize=8];']
+    edges: list[str] = []
+
+    def node_id(prefix: str, name: str) -> str:
+        return _q(prefix + name)
+
+    def ep_ids(d: Diagram, prefix: str, ep: Endpoint, side: str, lvl_depth: int | None
+               ) -> str:
+        child = d.blocks[ep.block]
+        if isinstance(child, Diagram) and (lvl_depth is None or lvl_depth > 0):
+            term = "@in." if side == "in" else "@out."
+            return node_id(f"{prefix}{ep.block}.", term + ep.port)
+        compass = "w" if side == "in" else "e"
+        return f"{node_id(prefix, ep.block)}:{_q(ep.port)}:{compass}"
+
+    def level(d: Diagram, prefix: str, indent: str, lvl_depth: int | None) -> None:
+        for name in d.exposed_inputs:
+            lines.append(f"{indent}{node_id(prefix, '@in.' + name)} [shape=cds, label={_q(name)},"
+                         " fillcolor=white];")
+        for name in d.exposed_outputs:
+            lines.append(f"{indent}{node_id(prefix, '@out.' + name)} [shape=cds, "
+                         f"label={_q(name)}, fillcolor=white];")
+        for name, child in d.blocks.items():
+            if isinstance(child, Diagram) and (lvl_depth is None or lvl_depth > 0):
+                lines.append(f"{indent}subgraph {_q('cluster_' + prefix + name)} {{")
+                lines.append(f"{indent}  label={_q(name + ' (' + _cluster_title(child) + ')')};"
+                             " style=\"filled,dashed\"; fillcolor=\"#f4f4f4\";")
+                level(child, f"{prefix}{name}.", indent + "  ",
+                      None if lvl_depth is None else lvl_depth - 1)
+                lines.append(f"{indent}}}")
+                continue
+            tname = "subsystem" if isinstance(child, Diagram) else _type_of(child)
+            ins = "|".join(f"<{_rec(p)}> {_rec(p)}" for p in child.input_ports)
+            outs = "|".join(f"<{_rec(p)}> {_rec(p)}" for p in child.output_ports)
+            mid = f"{_rec(name)}\\n{_rec(tname)}"
+            label = "|".join(x for x in (f"{{{ins}}}" if ins else "", mid,
+                                         f"{{{outs}}}" if outs else "") if x)
+            color = COLORS["collapsed"] if isinstance(child, Diagram) else (
+                COLORS["source"] if not child.input_ports else
+                COLORS["stateful"] if child.n_states else COLORS["static"])
+            lines.append(f"{indent}{node_id(prefix, name)} [label=\"{{{label}}}\", "
+                         f"fillcolor={_q(color)}];")
+        for w in d.wires:
+            lab = " ".join(x for x in (_sel_label(w.src), _sel_label(w.dst)) if x)
+            attr = f" [label={_q(lab)}]" if lab else ""
+            edges.append(f"  {ep_ids(d, prefix, w.src, 'out', lvl_depth)} -> "
+                         f"{ep_ids(d, prefix, w.dst, 'in', lvl_depth)}{attr};")
+        for name, e in d.exposed_inputs.items():
+            for t in e.targets:
+                edges.append(f"  {node_id(prefix, '@in.' + name)} -> "
+                             f"{ep_ids(d, prefix, t, 'in', lvl_depth)};")
+        for name, e in d.exposed_outputs.items():
+            edges.append(f"  {ep_ids(d, prefix, e.source, 'out', lvl_depth)} -> "
+                         f"{node_id(prefix, '@out.' + name)};")
+
+    level(diagram, "", "  ", depth)
+    return "\n".join([*lines, *edges, "}"]) + "\n"
+
+
+def write_graph(diagram: Diagram, path: str | os.PathLike, *, depth: int | None = None,
+                engine: str = "matplotlib") -> Path:
+    """Write ``.dot`` text, or draw ``.png``/``.svg``/``.pdf`` (matplotlib, or ``dot``)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".dot" or suffix == ".gv":
+        with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(to_dot(diagram, depth=depth))
+        return path
+    if engine == "dot":
+        import shutil
+        import subprocess
+
+        exe = shutil.which("dot")
+        if exe is None:
+            raise FileNotFoundError("Graphviz 'dot' is not on PATH; use --engine matplotlib")
+        with atomic_path(path) as tmp:
+            subprocess.run([exe, f"-T{suffix.lstrip('.')}", "-o", tmp],
+                           input=to_dot(diagram, depth=depth).encode(), check=True)
+        return path
+    return render(diagram, path, depth=depth)
