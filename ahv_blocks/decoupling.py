@@ -30,6 +30,8 @@ class Decoupling(Block):
     condition number.
     """
 
+    scalar_kernel = True
+
     def __init__(self, max_condition: float = 1e12):
         super().__init__(
             inputs={"nu": Port((2,)), "F": Port((2,)), "B": Port((2, 2))},
@@ -59,6 +61,8 @@ class ControlEffect(Block):
 
     The top-level observers need it as their known part ``phi + eta u``.
     """
+
+    scalar_kernel = True
 
     def __init__(self) -> None:
         super().__init__(

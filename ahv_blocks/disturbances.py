@@ -28,6 +28,8 @@ class ChannelDisturbance(Block):
     the order v1, v2, v3, h1, h2, h3, h4.
     """
 
+    scalar_kernel = True
+
     def __init__(self, amp: Any = None, freq: Any = None, phase: Any = None,
                  t_on: float = 150.0, scale: float = 1.0):
         a = np.asarray(TABLE2_AMP if amp is None else amp, dtype=float)
@@ -43,7 +45,7 @@ class ChannelDisturbance(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        d = np.zeros(7)
+        d = [0.0] * 7
         if t >= p[0]:
             for i in range(7):
                 acc = 0.0
@@ -65,6 +67,8 @@ class UncertaintySchedule(Block):
     ``i = i0 (1 + Lambda% sin(omega t))`` with every parameter moving together.
     """
 
+    scalar_kernel = True
+
     def __init__(self, Lambda: float = 5.0, omega: float = 0.1, t_on: float = 150.0,
                  phase: float = 0.0, weights: Any = None, offsets: Any = None):
         wts = np.ones(17) if weights is None else np.asarray(weights, dtype=float)
@@ -79,8 +83,9 @@ class UncertaintySchedule(Block):
     @staticmethod
     def outputs(t, x, u, p):
         if t < p[2]:
-            return np.zeros(17)
-        return p[21:38] + (p[0] * 0.01 * math.sin(p[1] * t + p[3])) * p[4:21]
+            return [0.0] * 17
+        a = p[0] * 0.01 * math.sin(p[1] * t + p[3])
+        return [p[21 + i] + a * p[4 + i] for i in range(17)]
 
     def breakpoints(self, p):
         return (float(p[2]),)

@@ -25,6 +25,8 @@ class DSCStage(Block):
     outputs ``z`` (the virtual law) and ``e`` (the stage error).
     """
 
+    scalar_kernel = True
+
     def __init__(self, k1: float = 1.0, k2: float = 0.0, first: bool = False,
                  ndo_weight: float = 1.0, unit: str | None = None):
         if not k1 > 0 or k2 < 0:

@@ -25,6 +25,8 @@ class NDO(Block):
     channel's initial value so that the observer starts without a transient.
     """
 
+    scalar_kernel = True
+
     def __init__(self, Gamma: float = 20.0, a1: float = 3.0, a2: float = 3.0, b1: float = 1.0,
                  b2: float = 1.0, z0: float = 0.0, d0: float = 0.0, unit: str | None = None):
         for name, v in (("Gamma", Gamma), ("a1", a1), ("a2", a2), ("b1", b1), ("b2", b2)):

@@ -94,50 +94,60 @@ class Plant(Block):
             state_names=M.STATE_NAMES,
         )
 
+    scalar_kernel = True
+
+    # Scalar style (indexing, loops, the generated scalar kernels): lists of Python floats on
+    # the plain path, arrays elsewhere; numpy only for the 7x7 solve of the channel-level
+    # disturbance, and only while a disturbance acts.
     @staticmethod
     def _true_params(u, p):
-        p0 = p[2:2 + N_P]
+        """Flat true parameter list: p0 (1 + delta) for the uncertain ones."""
         if p[1] < 0.5:
-            return p0
+            return [p[2 + i] for i in range(N_P)]
         k = 9 if p[0] > 0.5 else 2
-        pt = p0.copy()
-        pt[:N_UNC] = p0[:N_UNC] * (1.0 + u[k:k + N_UNC])
-        return pt
+        return [p[2 + i] * (1.0 + u[k + i]) if i < N_UNC else p[2 + i] for i in range(N_P)]
 
     @staticmethod
     def _xdot(t, x, u, p):
         pt = Plant._true_params(u, p)
-        xs = as_floats(x)
-        f = np.array(K.rhs(xs, as_floats(u), as_floats(pt)))
-        if p[0] > 1.5:
-            f += u[2:9]
-        elif p[0] > 0.5 and np.any(u[2:9] != 0.0):
-            J = np.array(K.channel_jacobian(xs, as_floats(p[2:2 + N_P]))).reshape((7, 7))
-            f += np.linalg.solve(J, u[2:9])
-        return f
+        f = K.rhs(x, u, pt)
+        if p[0] > 1.5:  # additive on the state derivatives
+            return [f[i] + u[2 + i] for i in range(7)]
+        if p[0] > 0.5:  # channel-level: J_T(x)^-1 d
+            active = False
+            for i in range(7):
+                if u[2 + i] != 0.0:
+                    active = True
+            if active:
+                p0 = [p[2 + i] for i in range(N_P)]
+                J = np.array(K.channel_jacobian(x, p0)).reshape((7, 7))
+                corr = np.linalg.solve(J, np.array([u[2 + i] for i in range(7)]))
+                return [f[i] + corr[i] for i in range(7)]
+        return [f[i] for i in range(7)]
 
     @staticmethod
     def outputs(t, x, u, p):
         pt = Plant._true_params(u, p)
-        aero = K.aero(as_floats(x), as_floats(u), as_floats(pt))
-        out = np.empty(21)
-        out[0:7] = x
-        out[7:13] = aero
-        out[13] = x[0] / M.speed_of_sound(x[4])
-        out[14:21] = Plant._xdot(t, x, u, p)
-        return out
+        aero = K.aero(x, u, pt)
+        mach = x[0] / M.speed_of_sound_1d(x[4])
+        return ([x[i] for i in range(7)] + [aero[i] for i in range(6)] + [mach]
+                + Plant._xdot(t, x, u, p))
 
     @staticmethod
     def derivatives(t, x, u, p):
         return Plant._xdot(t, x, u, p)
 
     @staticmethod
-    def state_output(t, x, u, p):
-        """Output ``x`` alone (what the controller needs inside the right-hand side)."""
-        return x
+    def state_outputs(t, x, u, p):
+        """The outputs that depend on the state only, ``x`` and ``mach``, concatenated.
+
+        The schedule evaluates these early (the controller reads ``x``) and the feedthrough
+        outputs (``aero``, ``xdot``) later, only where they are logged.
+        """
+        return [x[i] for i in range(7)] + [x[0] / M.speed_of_sound_1d(x[4])]
 
     def output_function_for(self, ports):
-        return self.state_output if ports == ("x",) else None
+        return self.state_outputs if ports == ("x", "mach") else None
 
     def explain(self, t, x, u, p):
         J = np.array(M.channel_jacobian_1d(x, p[2:2 + N_P])).reshape((7, 7))
@@ -153,6 +163,8 @@ class ChannelLinearization(Block):
     derivatives of the nominal parameter set.
     """
 
+    scalar_kernel = True
+
     def __init__(self, params: Any = "paper"):
         ap = resolve_params(params)
         ap.validate()
@@ -164,7 +176,7 @@ class ChannelLinearization(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        return K.channel_terms(as_floats(u), as_floats(p))
+        return K.channel_terms(u, p)
 
 
 class LumpedDisturbance(Block):
@@ -202,6 +214,8 @@ class TrimInput(Block):
 
     Holds the open-loop plant at its operating point, e.g. for ``blocksim linearize``.
     """
+
+    scalar_kernel = True
 
     def __init__(self, params: Any = "paper", V0: float = 4590.0, h0: float = 33528.0):
         ap = resolve_params(params)

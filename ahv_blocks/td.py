@@ -22,6 +22,8 @@ class TD(Block):
     of which reads ``r`` directly. ``x0`` is ``[x1(0), x2(0)]``.
     """
 
+    scalar_kernel = True
+
     def __init__(self, Gamma: float = 5.0, a1: float = 3.0, a2: float = 3.0, b1: float = 1.0,
                  b2: float = 1.0, x0: list[float] | None = None, unit: str | None = None):
         for name, v in (("Gamma", Gamma), ("a1", a1), ("a2", a2), ("b1", b1), ("b2", b2)):

@@ -71,6 +71,11 @@ class Block:
 
     #: True when ``outputs``/``derivatives`` are written in the numba-compatible subset.
     compilable: bool = True
+    #: True when the functions only index ``x``, ``u``, ``p`` and do scalar arithmetic (the
+    #: ``math`` module, loops), returning a tuple or list. The plain path then passes Python
+    #: lists, on which such code runs several times faster than on numpy scalars; arrays
+    #: (the compiled path, the test harness, analysis) work unchanged.
+    scalar_kernel: bool = False
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Block:
         # Remember the constructor call so the block can be written back to a diagram file.

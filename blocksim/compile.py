@@ -26,6 +26,15 @@ from .ports import Port
 _EMPTY = np.zeros(0)
 
 
+class _LayoutError(RuntimeError):
+    """A block function returned the wrong number of values (found by locate_fault)."""
+
+
+def _as_list(v: Any) -> list:
+    """An array kernel's result as a list of Python floats."""
+    return v.tolist() if hasattr(v, "tolist") else [float(e) for e in v]
+
+
 @dataclass(frozen=True)
 class SignalInfo:
     """Where a logged signal lives in the output buffer ``Y``."""
@@ -157,33 +166,63 @@ class CompiledModel:
                 if any(("out", call.leaf, p) in needed_ports for p in call.ports)}
 
     def _generate(self) -> None:
-        env: dict[str, Any] = {"EMPTY": _EMPTY, "Y": self.Y}
+        """Write and compile the plain path: ``outputs(t, X)`` and ``rhs(t, X, dX)``.
+
+        The generated code keeps every signal in one Python list ``YL`` while it runs and
+        copies it into the numpy buffer ``Y`` only when outputs are logged: list indexing
+        and slicing cost a fraction of numpy's per-call overhead on tiny arrays. Blocks with
+        scalar kernels (:attr:`Block.scalar_kernel`) read lists of Python floats; the others
+        get numpy arrays and their results are turned back into lists.
+        """
+        ny = self.n_outputs
+        YL = [0.0] * ny
+        env: dict[str, Any] = {"EMPTY": _EMPTY, "EMPTY_L": (), "Y": self.Y, "YL": YL,
+                               "array": np.array, "tl": _as_list, "NY": ny, "tolist": np.ndarray.tolist,
+                               "LayoutError": _LayoutError}
+        self._YL = YL
         self._out_fns = [b.output_function() for b in self.blocks]
         self._der_fns = [b.derivative_function() for b in self.blocks]
+        scalar = [bool(getattr(b, "scalar_kernel", False)) for b in self.blocks]
+        self._param_lists = [self.P[self.leaf_p[li]].tolist() if scalar[li] else None
+                             for li in range(len(self.blocks))]
+
+        def gathered(li: int) -> str:
+            idx = self.gather[li]
+            a = int(idx[0])
+            if np.array_equal(idx, np.arange(a, a + idx.size)):
+                return f"YL[{a}:{a + idx.size}]"
+            return "[" + ", ".join(f"YL[{int(i)}]" for i in idx) + "]"
 
         def u_expr(li: int, reads: bool = True) -> str:
             idx = self.gather[li]
             if idx.size == 0:
-                return "EMPTY"
+                return "EMPTY_L" if scalar[li] else "EMPTY"
             if not reads:
                 # The outputs of this call read no input (declared, and checked by
                 # blocksim.testing): hand the kernel zeros instead of gathering.
-                env[f"Z{li}"] = np.zeros(idx.size)
+                env[f"Z{li}"] = [0.0] * idx.size if scalar[li] else np.zeros(idx.size)
                 return f"Z{li}"
-            a = int(idx[0])
-            if np.array_equal(idx, np.arange(a, a + idx.size)):
-                return f"Y[{a}:{a + idx.size}]"
-            env[f"G{li}"] = idx
-            return f"Y[G{li}]"  # fancy indexing: the cheapest gather from Python
+            return gathered(li) if scalar[li] else f"array({gathered(li)})"
 
         def x_expr(li: int) -> str:
             s = self.leaf_x[li]
-            return f"X[{s.start}:{s.stop}]" if s.stop > s.start else "EMPTY"
+            if s.stop == s.start:
+                return "EMPTY_L" if scalar[li] else "EMPTY"
+            return f"{'XL' if scalar[li] else 'X'}[{s.start}:{s.stop}]"
 
-        def store(target: str, lo: int, n: int, expr: str) -> str:
+        def p_expr(li: int) -> str:
+            if scalar[li]:
+                env[f"PL{li}"] = self._param_lists[li]
+                return f"PL{li}"
+            env[f"P{li}"] = self.P[self.leaf_p[li]]
+            return f"P{li}"
+
+        def store(target: str, lo: int, n: int, expr: str, li: int) -> str:
             if n == 1:
-                return f"    {target}[{lo}] = {expr}[0]"
-            return f"    {target}[{lo}:{lo + n}] = {expr}"
+                v = f"{expr}[0]" if scalar[li] else f"float({expr}[0])"
+                return f"    {target}[{lo}] = {v}"
+            v = expr if scalar[li] else f"tl({expr})"
+            return f"    {target}[{lo}:{lo + n}] = {v}"
 
         needed = self._needed_for_derivatives()
         out_lines: list[str] = []
@@ -197,54 +236,49 @@ class CompiledModel:
                 blk.output_function_for(call.ports) or self._out_fns[li])
             subset = call.ports != full and fn is not self._out_fns[li]
             env[f"f{k}"] = fn
-            env[f"P{li}"] = self.P[self.leaf_p[li]]
-            expr = f"f{k}(t, {x_expr(li)}, {u_expr(li, reads)}, P{li})"
+            expr = f"f{k}(t, {x_expr(li)}, {u_expr(li, reads)}, {p_expr(li)})"
             lines = []
-            if call.ports == full or subset:
-                # A full call, or a block-provided kernel for exactly these ports.
-                if subset:
-                    n = sum(blk.output_ports[p].size for p in call.ports)
-                    contiguous = all(
-                        self.out_offset[(li, q)] == self.out_offset[(li, call.ports[0])] + sum(
-                            blk.output_ports[r].size for r in call.ports[:j])
-                        for j, q in enumerate(call.ports))
-                    if contiguous:
-                        lines.append(store("Y", self.out_offset[(li, call.ports[0])], n, expr))
-                    else:
-                        lines.append(f"    _o = {expr}")
-                        j = 0
-                        for p in call.ports:
-                            o, m = self.out_offset[(li, p)], blk.output_ports[p].size
-                            lines.append(f"    Y[{o}:{o + m}] = _o[{j}:{j + m}]")
-                            j += m
-                else:
-                    s = self.leaf_out[li]
-                    lines.append(store("Y", s.start, s.stop - s.start, expr))
+            base = self.leaf_out[li].start
+            if call.ports == full:
+                lines.append(store("YL", base, self.leaf_out[li].stop - base, expr, li))
             else:
+                # A block-provided kernel returns exactly these ports, concatenated; the full
+                # kernel returns all of them and only these are kept.
                 lines.append(f"    _o = {expr}")
-                base = self.leaf_out[li].start
+                j = 0
                 for p in call.ports:
-                    o = self.out_offset[(li, p)]
-                    m = blk.output_ports[p].size
-                    lines.append(f"    Y[{o}:{o + m}] = _o[{o - base}:{o - base + m}]")
+                    o, m = self.out_offset[(li, p)], blk.output_ports[p].size
+                    src = j if subset else o - base
+                    lines.append(store("YL", o, m, f"_o[{src}:{src + m}]", li)
+                                 .replace(f"_o[{src}:{src + m}][0]", f"_o[{src}]"))
+                    j += m
             out_lines += lines
             if k in needed:
                 rhs_lines += lines
         der_lines = []
         for li in self.stateful:
             env[f"g{li}"] = self._der_fns[li]
-            env[f"P{li}"] = self.P[self.leaf_p[li]]
             s = self.leaf_x[li]
-            der_lines.append(store("dX", s.start, s.stop - s.start,
-                                   f"g{li}(t, {x_expr(li)}, {u_expr(li)}, P{li})"))
+            der_lines.append(store("dL", s.start, s.stop - s.start,
+                                   f"g{li}(t, {x_expr(li)}, {u_expr(li)}, {p_expr(li)})", li))
         self.pruned_calls = [self.calls[k] for k in range(len(self.calls)) if k not in needed]
-        src = ["def outputs(t, X):", *out_lines, "    return Y", "",
-               "def rhs(t, X, dX):", *rhs_lines, *der_lines, "    return dX", ""]
+        env["dL"] = [0.0] * self.n_states
+        uses_xl = any(scalar[li] and self.blocks[li].n_states for li in range(len(self.blocks)))
+        head = ["    XL = tolist(X)"] if uses_xl else []
+        # A kernel returning the wrong number of values would resize the list and shift every
+        # signal after it: one length check per evaluation catches that (then locate_fault
+        # names the block).
+        check = ["    if len(YL) != NY:", "        raise LayoutError()"]
+        src = ["def outputs(t, X):", *head, *out_lines, *check, "    Y[:] = YL", "    return Y",
+               "", "def rhs(t, X, dX):", *head, *rhs_lines, *der_lines, *check,
+               "    if len(dL) != len(dX):", "        raise LayoutError()",
+               "    dX[:] = dL", "    return dX", ""]
         self.source_code = "\n".join(src)
         code = compile(self.source_code, f"<blocksim plan of {self.name}>", "exec")
         exec(code, env)  # our own generated source, built only from integers and names
         self.outputs: Callable[[float, np.ndarray], np.ndarray] = env["outputs"]
         self.rhs_into: Callable[[float, np.ndarray, np.ndarray], np.ndarray] = env["rhs"]
+        self._env = env
 
     # -- the plain calls -------------------------------------------------------------------------
     def rhs(self, t: float, X: np.ndarray) -> np.ndarray:
@@ -337,6 +371,10 @@ class CompiledModel:
                     raise TypeError("outputs() returned a bare scalar; return a tuple such as "
                                     "(value,) or an array")
                 y = np.asarray(y, dtype=float).reshape(-1)
+                want = self.leaf_out[li].stop - self.leaf_out[li].start
+                if y.size != want:
+                    raise ValueError(f"outputs() returned {y.size} values; the output ports "
+                                     f"declare {want}")
                 Y[self.leaf_out[li]] = y
             except Exception as exc:
                 return self.leaves[li], "outputs", exc
@@ -378,6 +416,16 @@ class CompiledModel:
         shape = (len(idx),) if len(idx) > 1 else ()
         return SignalInfo(info.index[list(idx)], shape, info.unit)
 
+    def refresh_params(self) -> None:
+        """Copy ``P`` into the Python lists the scalar kernels read on the plain path.
+
+        ``set_param`` and ``simulate`` call it; call it yourself after writing into ``P``
+        directly.
+        """
+        for li, lst in enumerate(self._param_lists):
+            if lst is not None:
+                lst[:] = self.P[self.leaf_p[li]].tolist()
+
     def set_param(self, name: str, value: Any) -> None:
         """Set parameter ``block.param`` in place (no rebuild needed)."""
         if name not in self.param_slices:
@@ -389,6 +437,7 @@ class CompiledModel:
             raise DiagramError(f"{self.name}: parameter {name!r} has shape {shape}, got "
                                f"{v.shape}")
         self.P[sl] = v.reshape(-1)
+        self.refresh_params()
 
     def get_param(self, name: str) -> np.ndarray:
         """Current value of ``block.param``."""

@@ -29,6 +29,74 @@ FUNCTIONS: dict[str, Any] = {
 }
 CONSTANTS = {"pi": math.pi, "e": math.e, "inf": math.inf}
 
+
+# Scalar counterparts for expressions of scalars. They keep numpy's IEEE behaviour (NaN or
+# infinity rather than an exception outside the domain), so both give the same numbers, and
+# run on Python floats without numpy's per-call dispatch cost.
+def _log(x: float) -> float:
+    return math.log(x) if x > 0 else (-math.inf if x == 0 else math.nan)
+
+
+def _log10(x: float) -> float:
+    return math.log10(x) if x > 0 else (-math.inf if x == 0 else math.nan)
+
+
+def _sqrt(x: float) -> float:
+    return math.sqrt(x) if x >= 0 else math.nan
+
+
+def _asin(x: float) -> float:
+    return math.asin(x) if -1.0 <= x <= 1.0 else math.nan
+
+
+def _acos(x: float) -> float:
+    return math.acos(x) if -1.0 <= x <= 1.0 else math.nan
+
+
+def _acosh(x: float) -> float:
+    return math.acosh(x) if x >= 1.0 else math.nan
+
+
+def _atanh(x: float) -> float:
+    if -1.0 < x < 1.0:
+        return math.atanh(x)
+    return math.copysign(math.inf, x) if abs(x) == 1.0 else math.nan
+
+
+def _exp(x: float) -> float:
+    return math.exp(x) if x < 709.78 else math.inf
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+def _where(c: float, a: float, b: float) -> float:
+    return a if c else b
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return min(max(x, lo), hi)
+
+
+def _floor(x: float) -> float:
+    return float(math.floor(x))
+
+
+def _ceil(x: float) -> float:
+    return float(math.ceil(x))
+
+
+SCALAR_FUNCTIONS: dict[str, Any] = {
+    "sin": math.sin, "cos": math.cos, "tan": math.tan, "asin": _asin, "acos": _acos,
+    "atan": math.atan, "atan2": math.atan2, "sinh": math.sinh, "cosh": math.cosh,
+    "tanh": math.tanh, "asinh": math.asinh, "acosh": _acosh, "atanh": _atanh, "exp": _exp,
+    "log": _log, "log10": _log10, "sqrt": _sqrt, "abs": abs, "sign": _sign,
+    "floor": _floor, "ceil": _ceil, "min": min, "max": max, "hypot": math.hypot,
+    "where": _where, "clip": _clip,
+}
+assert SCALAR_FUNCTIONS.keys() == FUNCTIONS.keys()
+
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**",
            ast.Mod: "%", ast.FloorDiv: "//"}
 _UNARY = {ast.UAdd: "+", ast.USub: "-"}
@@ -113,9 +181,15 @@ def translate(expr: str, names: Mapping[str, str], where: str = "") -> str:
     return go(tree)
 
 
-def compile_function(args: Sequence[str], body: str, name: str = "expr") -> Any:
-    """Compile translated source ``body`` into ``def name(*args): return body``."""
-    env = {f"_f_{k}": v for k, v in FUNCTIONS.items()}
+def compile_function(args: Sequence[str], body: str, name: str = "expr", *,
+                     scalar: bool = False) -> Any:
+    """Compile translated source ``body`` into ``def name(*args): return body``.
+
+    ``scalar=True`` binds the functions to their scalar (math-module) versions, for bodies
+    that only ever see scalars.
+    """
+    table = SCALAR_FUNCTIONS if scalar else FUNCTIONS
+    env = {f"_f_{k}": v for k, v in table.items()}
     env["__builtins__"] = {}
     src = f"def {name}({', '.join(args)}):\n    return {body}\n"
     exec(compile(src, f"<expression {name}>", "exec"), env)  # translated, whitelisted source

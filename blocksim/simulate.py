@@ -86,10 +86,12 @@ def simulate(
                 raise DiagramError(f"x0 has {X0.size} elements, the model has {model.n_states}")
         else:
             X0 = model.initial_state(x0)
+        model.refresh_params()
         return _run(model, float(t_start), float(t_end), solver, dt, rtol, atol, max_step,
                     log_dt, log, X0, list(breakpoints), progress)
     finally:
         model.P[:] = saved_p
+        model.refresh_params()
 
 
 def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rtol: float,

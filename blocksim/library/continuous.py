@@ -13,6 +13,8 @@ from ..ports import Port
 class Integrator(Block):
     """``x' = u``, ``y = x``, starting from ``x0``."""
 
+    scalar_kernel = True
+
     def __init__(self, x0: Any = 0.0, shape: Any = None, unit: str | None = None):
         v = np.asarray(x0, dtype=float)
         shp = v.shape if shape is None else ((shape,) if isinstance(shape, int) else tuple(shape))

@@ -39,17 +39,25 @@ class Expression(Block):
             names[name] = f"p[{j}]"
         where = "Expression"
         body = ", ".join(translate(e, names, where) for e in exprs)
-        fn = compile_function(["t", "x", "u", "p"], f"({body},)", "expression")
+        # All inputs scalar: the body is scalar arithmetic, compiled against the math module
+        # and fed Python lists by the plain path (Block.scalar_kernel).
+        self.scalar_kernel = all(port.size == 1 for port in ins.values())
+        fn = compile_function(["t", "x", "u", "p"], f"({body},)", "expression",
+                              scalar=self.scalar_kernel)
         self._fn = fn
+        self.body = body
         self.exprs = exprs
         if not ins:
             # An expression of t alone: its output does not read anything.
             self.output_ports["y"] = Port(out_shape, unit=unit, reads=())
 
     def output_function(self):
+        if self.scalar_kernel:
+            return self._fn  # returns a tuple of floats
         fn = self._fn
 
         def outputs(t, x, u, p):
-            return np.asarray(fn(t, x, u, p), dtype=float)
+            # vector inputs: each expression may broadcast; flatten to the output layout
+            return np.concatenate([np.ravel(np.asarray(v, dtype=float)) for v in fn(t, x, u, p)])
 
         return outputs

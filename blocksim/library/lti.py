@@ -88,22 +88,42 @@ class LTI(Block):
         super().__init__(inputs={"u": Port(shp_u, unit=unit_in)}, outputs=outs, n_states=n,
                          params={"A": A, "B": B, "C": Cs, "D": Ds}, x0=x0v)
 
+    scalar_kernel = True
+
+    # Written as loops over the flat matrices (row-major in p): compiled, this is the fastest
+    # form; on the plain path, for the small systems blocks usually are, it beats reshaping
+    # and matrix products on tiny numpy arrays.
     @staticmethod
     def outputs(t, x, u, p):
-        n = x.shape[0]
-        m = u.shape[0]
-        q = (p.shape[0] - n * n - n * m) // (n + m)
-        C = p[n * n + n * m:n * n + n * m + q * n].reshape((q, n))
-        D = p[n * n + n * m + q * n:].reshape((q, m))
-        return C @ x + D @ u
+        n = len(x)
+        m = len(u)
+        q = (len(p) - n * n - n * m) // (n + m)
+        c0 = n * n + n * m
+        d0 = c0 + q * n
+        y = [0.0] * q
+        for r in range(q):
+            acc = 0.0
+            for j in range(n):
+                acc += p[c0 + r * n + j] * x[j]
+            for j in range(m):
+                acc += p[d0 + r * m + j] * u[j]
+            y[r] = acc
+        return y
 
     @staticmethod
     def derivatives(t, x, u, p):
-        n = x.shape[0]
-        m = u.shape[0]
-        A = p[0:n * n].reshape((n, n))
-        B = p[n * n:n * n + n * m].reshape((n, m))
-        return A @ x + B @ u
+        n = len(x)
+        m = len(u)
+        b0 = n * n
+        dx = [0.0] * n
+        for r in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += p[r * n + j] * x[j]
+            for j in range(m):
+                acc += p[b0 + r * m + j] * u[j]
+            dx[r] = acc
+        return dx
 
     def jacobian(self, t, x, u, p):
         A, B, C, D = self._mats

@@ -22,6 +22,8 @@ def _shape(shape: Any) -> tuple[int, ...]:
 class Sum(Block):
     """``y = s1*u1 + s2*u2 + ...`` with signs from a string such as ``"+-+"``."""
 
+    scalar_kernel = True
+
     def __init__(self, signs: str = "++", shape: Any = (), unit: str | None = None):
         if not signs or set(signs) - {"+", "-"}:
             raise DiagramError(f"Sum: signs must be a string of '+' and '-', got {signs!r}")
@@ -32,10 +34,13 @@ class Sum(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        m = u.shape[0] // p.shape[0]
-        y = p[0] * u[0:m]
-        for k in range(1, p.shape[0]):
-            y = y + p[k] * u[k * m:(k + 1) * m]
+        n = len(p)
+        m = len(u) // n
+        y = [0.0] * m
+        for k in range(n):
+            s = p[k]
+            for i in range(m):
+                y[i] += s * u[k * m + i]
         return y
 
     def jacobian(self, t, x, u, p):
@@ -45,6 +50,8 @@ class Sum(Block):
 
 class Gain(Block):
     """``y = k*u`` for scalar ``k`` (any input shape), or ``y = K @ u`` for a matrix ``K``."""
+
+    scalar_kernel = True
 
     def __init__(self, k: Any = 1.0, shape: Any = (), unit_in: str | None = None,
                  unit_out: str | None = None):
@@ -64,13 +71,20 @@ class Gain(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        n = int(p[-1])
-        k = p[:-1]
-        if n == 0:
-            if k.shape[0] == 1:
-                return k[0] * u
-            return k * u
-        return k.reshape((n, u.shape[0])) @ u
+        m = len(u)
+        rows = int(p[len(p) - 1])
+        if rows == 0:  # scalar gain (p = [k, 0]) or element-wise gains (p = [k_0..k_m-1, 0])
+            if len(p) == 2:
+                k = p[0]
+                return [k * u[i] for i in range(m)]
+            return [p[i] * u[i] for i in range(m)]
+        y = [0.0] * rows  # matrix gain, row-major in p
+        for r in range(rows):
+            acc = 0.0
+            for c in range(m):
+                acc += p[r * m + c] * u[c]
+            y[r] = acc
+        return y
 
     def jacobian(self, t, x, u, p):
         n = int(p[-1])
@@ -83,6 +97,8 @@ class Gain(Block):
 class Product(Block):
     """Element-wise product and quotient of inputs: ``ops="*/"`` gives ``y = u1 / u2``."""
 
+    scalar_kernel = True
+
     def __init__(self, ops: str = "**", shape: Any = ()):
         if not ops or set(ops) - {"*", "/"}:
             raise DiagramError(f"Product: ops must be a string of '*' and '/', got {ops!r}")
@@ -93,11 +109,13 @@ class Product(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        m = u.shape[0] // p.shape[0]
-        y = np.ones(m)
-        for k in range(p.shape[0]):
-            if p[k] > 0:
-                y = y * u[k * m:(k + 1) * m]
-            else:
-                y = y / u[k * m:(k + 1) * m]
+        n = len(p)
+        m = len(u) // n
+        y = [1.0] * m
+        for k in range(n):
+            for i in range(m):
+                if p[k] > 0:
+                    y[i] *= u[k * m + i]
+                else:
+                    y[i] /= u[k * m + i]
         return y

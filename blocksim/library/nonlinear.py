@@ -14,6 +14,8 @@ from ..ports import Port
 class Saturation(Block):
     """``y = clip(u, lower, upper)`` element-wise (bounds broadcast to the port shape)."""
 
+    scalar_kernel = True
+
     def __init__(self, lower: Any = -1.0, upper: Any = 1.0, shape: Any = None,
                  unit: str | None = None):
         lo = np.asarray(lower, dtype=float)
@@ -32,5 +34,5 @@ class Saturation(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        n = u.shape[0]
-        return np.minimum(np.maximum(u, p[0:n]), p[n:2 * n])
+        n = len(u)
+        return [min(max(u[i], p[i]), p[n + i]) for i in range(n)]

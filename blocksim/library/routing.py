@@ -20,6 +20,8 @@ def _check_sizes(kind: str, sizes: Sequence[int]) -> list[int]:
 class Mux(Block):
     """Inputs ``u1..un`` (sizes given; size 1 is a scalar) -> output ``y`` of their sum."""
 
+    scalar_kernel = True
+
     def __init__(self, sizes: Sequence[int] = (1, 1)):
         sizes = _check_sizes("Mux", sizes)
         ins = {f"u{k + 1}": Port(() if s == 1 else (s,)) for k, s in enumerate(sizes)}
@@ -32,6 +34,8 @@ class Mux(Block):
 
 class Demux(Block):
     """Input ``u`` of ``sum(sizes)`` elements -> outputs ``y1..yn``."""
+
+    scalar_kernel = True
 
     def __init__(self, sizes: Sequence[int] = (1, 1)):
         sizes = _check_sizes("Demux", sizes)

@@ -13,6 +13,8 @@ from ..ports import Port
 class Constant(Block):
     """``y = value`` (scalar or array)."""
 
+    scalar_kernel = True
+
     def __init__(self, value: Any = 0.0, unit: str | None = None):
         v = np.asarray(value, dtype=float)
         super().__init__(outputs={"y": Port(v.shape, unit=unit, reads=())}, params={"value": v})
@@ -25,6 +27,8 @@ class Constant(Block):
 class Step(Block):
     """``y = initial`` for ``t < t_step``, ``final`` from ``t_step`` on; a breakpoint there."""
 
+    scalar_kernel = True
+
     def __init__(self, t_step: float = 1.0, initial: Any = 0.0, final: Any = 1.0,
                  unit: str | None = None):
         a = np.asarray(initial, dtype=float)
@@ -36,7 +40,7 @@ class Step(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        n = (p.shape[0] - 1) // 2
+        n = (len(p) - 1) // 2
         if t >= p[0]:
             return p[1 + n:1 + 2 * n]
         return p[1:1 + n]
@@ -47,6 +51,8 @@ class Step(Block):
 
 class Clock(Block):
     """``y = t``."""
+
+    scalar_kernel = True
 
     def __init__(self) -> None:
         super().__init__(outputs={"y": Port((), unit="s", reads=())})

@@ -176,11 +176,11 @@ def test_plant_channel_disturbance_enters_only_its_level():
     base = np.concatenate([U0, np.zeros(7), np.zeros(17)])
     p = PLANT.param_vector()
     J = M.channel_jacobian(x, M.AHVParams.paper())
-    f0 = Plant.derivatives(0.0, x, base, p)
+    f0 = np.asarray(Plant.derivatives(0.0, x, base, p))
     for k in range(7):
         u = base.copy()
         u[2 + k] = 1e-3
-        df = Plant.derivatives(0.0, x, u, p) - f0
+        df = np.asarray(Plant.derivatives(0.0, x, u, p)) - f0
         dT = J @ df
         e = np.zeros(7)
         e[k] = 1e-3
@@ -191,7 +191,7 @@ def test_plant_uncertainty_uses_p0_times_one_plus_delta():
     x = X0.copy()
     delta = np.linspace(-0.1, 0.1, 17)
     u = np.concatenate([U0, np.zeros(7), delta])
-    f = Plant.derivatives(0.0, x, u, PLANT.param_vector())
+    f = np.asarray(Plant.derivatives(0.0, x, u, PLANT.param_vector()))
     pt = M.AHVParams.paper().perturbed(dict(zip(M.UNCERTAIN_PARAMS, delta, strict=True)))
     assert np.allclose(f, M.derivatives(x, U0, pt), rtol=1e-13, atol=1e-15)
 
