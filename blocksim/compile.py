@@ -177,8 +177,8 @@ class CompiledModel:
         ny = self.n_outputs
         YL = [0.0] * ny
         env: dict[str, Any] = {"EMPTY": _EMPTY, "EMPTY_L": (), "Y": self.Y, "YL": YL,
-                               "array": np.array, "tl": _as_list, "NY": ny, "tolist": np.ndarray.tolist,
-                               "LayoutError": _LayoutError}
+                               "array": np.array, "tl": _as_list, "NY": ny,
+                               "tolist": np.ndarray.tolist, "LayoutError": _LayoutError}
         self._YL = YL
         self._out_fns = [b.output_function() for b in self.blocks]
         self._der_fns = [b.derivative_function() for b in self.blocks]

@@ -177,6 +177,8 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
     if error is not None:
         error.result = result
         raise error
+    if progress is not None:
+        progress(t1)  # the last word: a bar shown at all ends at 100 %
     return result
 
 
