@@ -19,6 +19,9 @@ TABLE2_AMP = [[0.02, 0.0], [0.04, 0.0], [0.02, 0.04], [0.04, 0.0], [0.02, 0.0], 
 TABLE2_FREQ = [[0.04, 0.0], [0.02, 0.0], [0.04, 0.02], [0.02, 0.0], [0.04, 0.0], [0.02, 0.04],
                [0.04, 0.02]]
 TABLE2_PHASE = [[_S, 0.0], [_C, 0.0], [_S, _C], [_S, 0.0], [_C, 0.0], [_S, _C], [_S, _S]]
+# Outputs before the switch-on (copied into place in one slice assignment).
+_ZEROS7 = (0.0,) * 7
+_ZEROS17 = (0.0,) * 17
 
 
 class ChannelDisturbance(Block):
@@ -43,17 +46,18 @@ class ChannelDisturbance(Block):
                          params={"t_on": t_on, "scale": scale, "amp": a, "freq": w,
                                  "phase": ph})
 
+    # In place (Block.outputs_into): a returned 7-list would be allocated on every call.
     @staticmethod
-    def outputs(t, x, u, p):
-        d = [0.0] * 7
-        if t >= p[0]:
-            for i in range(7):
-                acc = 0.0
-                for j in range(2):
-                    k = 2 * i + j
-                    acc += p[2 + k] * math.sin(p[16 + k] * t + p[30 + k])
-                d[i] = p[1] * acc
-        return d
+    def outputs_into(t, x, u, p, y):
+        if t < p[0]:
+            y[0:7] = _ZEROS7  # one slice copy, on a list as on an array
+            return
+        for i in range(7):
+            acc = 0.0
+            for j in range(2):
+                k = 2 * i + j
+                acc += p[2 + k] * math.sin(p[16 + k] * t + p[30 + k])
+            y[i] = p[1] * acc
 
     def breakpoints(self, p):
         return (float(p[0]),)
@@ -81,11 +85,13 @@ class UncertaintySchedule(Block):
                                  "weights": wts, "offsets": off})
 
     @staticmethod
-    def outputs(t, x, u, p):
+    def outputs_into(t, x, u, p, y):
         if t < p[2]:
-            return [0.0] * 17
+            y[0:17] = _ZEROS17
+            return
         a = p[0] * 0.01 * math.sin(p[1] * t + p[3])
-        return [p[21 + i] + a * p[4 + i] for i in range(17)]
+        for i in range(17):
+            y[i] = p[21 + i] + a * p[4 + i]
 
     def breakpoints(self, p):
         return (float(p[2]),)

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from blocksim import Block, Port
+from blocksim.fast import register_compiled_alias
 
 from . import _plain_kernels as K
 from . import model as M
@@ -29,6 +30,14 @@ def as_floats(a: np.ndarray) -> list[float]:
     numpy scalars. A compiled path uses the numpy-bound kernels and the identity instead.
     """
     return a.tolist()
+
+
+def _as_array(a: np.ndarray) -> np.ndarray:
+    """What :func:`as_floats` is on the compiled path: the array itself."""
+    return a
+
+
+register_compiled_alias(as_floats, _as_array)
 
 
 def resolve_params(params: Any) -> M.AHVParams:
@@ -107,12 +116,15 @@ class Plant(Block):
         k = 9 if p[0] > 0.5 else 2
         return [p[2 + i] * (1.0 + u[k + i]) if i < N_UNC else p[2 + i] for i in range(N_P)]
 
+    # The results are fixed-size tuples (the generated kernels return tuples too): no list is
+    # built per call, which matters most on the compiled path.
     @staticmethod
     def _xdot(t, x, u, p):
         pt = Plant._true_params(u, p)
         f = K.rhs(x, u, pt)
         if p[0] > 1.5:  # additive on the state derivatives
-            return [f[i] + u[2 + i] for i in range(7)]
+            return (f[0] + u[2], f[1] + u[3], f[2] + u[4], f[3] + u[5], f[4] + u[6],
+                    f[5] + u[7], f[6] + u[8])
         if p[0] > 0.5:  # channel-level: J_T(x)^-1 d
             active = False
             for i in range(7):
@@ -121,16 +133,16 @@ class Plant(Block):
             if active:
                 p0 = [p[2 + i] for i in range(N_P)]
                 J = np.array(K.channel_jacobian(x, p0)).reshape((7, 7))
-                corr = np.linalg.solve(J, np.array([u[2 + i] for i in range(7)]))
-                return [f[i] + corr[i] for i in range(7)]
-        return [f[i] for i in range(7)]
+                c = np.linalg.solve(J, np.array([u[2 + i] for i in range(7)]))
+                return (f[0] + c[0], f[1] + c[1], f[2] + c[2], f[3] + c[3], f[4] + c[4],
+                        f[5] + c[5], f[6] + c[6])
+        return f
 
     @staticmethod
     def outputs(t, x, u, p):
         pt = Plant._true_params(u, p)
-        aero = K.aero(x, u, pt)
         mach = x[0] / M.speed_of_sound_1d(x[4])
-        return ([x[i] for i in range(7)] + [aero[i] for i in range(6)] + [mach]
+        return ((x[0], x[1], x[2], x[3], x[4], x[5], x[6]) + K.aero(x, u, pt) + (mach,)
                 + Plant._xdot(t, x, u, p))
 
     @staticmethod
@@ -144,7 +156,7 @@ class Plant(Block):
         The schedule evaluates these early (the controller reads ``x``) and the feedthrough
         outputs (``aero``, ``xdot``) later, only where they are logged.
         """
-        return [x[i] for i in range(7)] + [x[0] / M.speed_of_sound_1d(x[4])]
+        return (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[0] / M.speed_of_sound_1d(x[4]))
 
     def output_function_for(self, ports):
         return self.state_outputs if ports == ("x", "mach") else None

@@ -17,7 +17,14 @@ from .analysis import OperatingPoint, find_operating_point, linearize
 from .block import Block
 from .compile import CompiledModel, compile_diagram
 from .diagram import Diagram
-from .errors import AlgebraicLoopError, BlocksimError, DiagramError, SimulationError
+from .errors import (
+    AlgebraicLoopError,
+    BlocksimError,
+    DiagramError,
+    FastPathError,
+    FastPathWarning,
+    SimulationError,
+)
 from .ports import Port
 from .results import SimulationResult
 from .simulate import simulate
@@ -26,6 +33,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AlgebraicLoopError", "Block", "BlocksimError", "CompiledModel", "Diagram", "DiagramError",
+    "FastPathError", "FastPathWarning",
     "OperatingPoint", "Port", "SimulationError", "SimulationResult", "compile_diagram",
     "find_operating_point", "linearize", "simulate", "__version__",
 ]

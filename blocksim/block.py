@@ -12,7 +12,10 @@ inputs (declaration order, each flattened), ``p`` the concatenation of its flatt
 parameters (declaration order). The functions must not keep Python-side state: that is what
 lets the engine test, linearise, batch and compile them. Write them in the subset of numpy and
 ``math`` that numba accepts (arrays and floats in, tuples/arrays out, no dicts or exceptions),
-so the same code can serve a compiled path.
+so the same code serves the compiled path (:mod:`blocksim.fast`). Prefer tuples over lists
+when the number of values is fixed; when it depends on the instance, write the in-place form
+``outputs_into(t, x, u, p, y)`` / ``derivatives_into(t, x, u, p, dx)`` instead (see
+:attr:`Block.outputs_into`).
 
 Blocks are written as subclasses::
 
@@ -47,6 +50,8 @@ from .errors import DiagramError, suggest
 from .ports import Port
 
 Kernel = Callable[[float, np.ndarray, np.ndarray, np.ndarray], Any]
+#: ``f(t, x, u, p, out) -> None``: writes its values into ``out``.
+InPlaceKernel = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
 def _no_outputs(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
@@ -55,6 +60,19 @@ def _no_outputs(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
 
 def _no_derivatives(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
     return ()
+
+
+def _returning(into: InPlaceKernel, size: int) -> Kernel:
+    """The returning form of an in-place kernel: allocate ``size`` zeros, fill, return."""
+
+    def kernel(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        out = np.zeros(size)
+        into(t, x, u, p, out)
+        return out
+
+    kernel.__name__ = f"{getattr(into, '__name__', 'kernel')}_returning"
+    kernel.__wrapped__ = into  # type: ignore[attr-defined]
+    return kernel
 
 
 class Block:
@@ -130,10 +148,36 @@ class Block:
     # -- the pure functions (override as @staticmethod) ------------------------------------
     outputs: Kernel = staticmethod(_no_outputs)
     derivatives: Kernel = staticmethod(_no_derivatives)
+    #: Optional in-place form of ``outputs``: ``outputs_into(t, x, u, p, y)`` writes all
+    #: outputs into ``y`` (length :meth:`output_size`) and returns nothing. Write a block this
+    #: way instead of ``outputs`` when the number of values depends on the instance (a Sum over
+    #: vectors, an LTI of any order): a returned list is allocated on every call, which costs
+    #: about 100 ns compiled, whereas ``y`` is a view of the engine's own buffer. Size loops
+    #: from ``len(y)``/``len(x)``/``len(u)``/``len(p)`` without integer division (compiled, one
+    #: ``//`` costs more than the rest of a small kernel). The engine and the test harness
+    #: derive the returning form (:meth:`output_function`) from it: the math stays in one place.
+    outputs_into: InPlaceKernel | None = None
+    #: Optional in-place form of ``derivatives``: ``derivatives_into(t, x, u, p, dx)``.
+    derivatives_into: InPlaceKernel | None = None
 
     def output_function(self) -> Kernel:
-        """The function the engine calls for this block's outputs (default ``outputs``)."""
+        """The function the engine calls for this block's outputs (default ``outputs``).
+
+        For a block written with :attr:`outputs_into`, a wrapper that allocates and returns
+        the output array (used by analysis, diagnosis and the test harness).
+        """
+        into = self.output_function_into()
+        if into is not None:
+            return _returning(into, self.output_size())
         return self.outputs
+
+    def output_function_into(self) -> InPlaceKernel | None:
+        """The in-place output kernel the engine's generated code calls, or ``None``.
+
+        A subclass that overrides :meth:`output_function` with a different kernel must
+        override this too (return ``None``), so that both agree.
+        """
+        return self.outputs_into
 
     def output_function_for(self, ports: tuple[str, ...]) -> Kernel | None:
         """Optional cheaper kernel returning only ``ports`` (concatenated, declaration order).
@@ -145,8 +189,18 @@ class Block:
         return None
 
     def derivative_function(self) -> Kernel:
-        """The function the engine calls for this block's derivatives."""
+        """The function the engine calls for this block's derivatives.
+
+        For a block written with :attr:`derivatives_into`, a wrapper returning a new array.
+        """
+        into = self.derivative_function_into()
+        if into is not None:
+            return _returning(into, self.n_states)
         return self.derivatives
+
+    def derivative_function_into(self) -> InPlaceKernel | None:
+        """The in-place derivative kernel, or ``None`` (see :meth:`output_function_into`)."""
+        return self.derivatives_into
 
     def jacobian(self, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> dict | None:
         """Optional analytic Jacobian: a dict with any of ``dy_dx, dy_du, dx_dx, dx_du``."""

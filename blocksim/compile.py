@@ -12,16 +12,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from networkx import ancestors as nx_ancestors
 
 from .diagram import Diagram
-from .errors import DiagramError, suggest
+from .errors import DiagramError, FastPathError, suggest
 from .flatten import FlatModel, Inport, flatten
 from .graph import Call, check_loops, port_graph, schedule
 from .ports import Port
+
+if TYPE_CHECKING:
+    from .fast.plan import FastPlan
 
 _EMPTY = np.zeros(0)
 
@@ -182,6 +185,11 @@ class CompiledModel:
         self._YL = YL
         self._out_fns = [b.output_function() for b in self.blocks]
         self._der_fns = [b.derivative_function() for b in self.blocks]
+        # In-place kernels (Block.outputs_into) write into a per-block buffer instead of
+        # returning a new list; the returning forms above serve analysis and diagnosis.
+        self._out_into = [b.output_function_into() for b in self.blocks]
+        self._der_into = [b.derivative_function_into() if b.n_states else None
+                          for b in self.blocks]
         scalar = [bool(getattr(b, "scalar_kernel", False)) for b in self.blocks]
         self._param_lists = [self.P[self.leaf_p[li]].tolist() if scalar[li] else None
                              for li in range(len(self.blocks))]
@@ -224,6 +232,10 @@ class CompiledModel:
             v = expr if scalar[li] else f"tl({expr})"
             return f"    {target}[{lo}:{lo + n}] = {v}"
 
+        def buffer(name: str, li: int, n: int) -> str:
+            env[name] = [0.0] * n if scalar[li] else np.zeros(n)
+            return name
+
         needed = self._needed_for_derivatives()
         out_lines: list[str] = []
         rhs_lines: list[str] = []
@@ -232,35 +244,50 @@ class CompiledModel:
             blk = self.blocks[li]
             full = tuple(blk.output_ports)
             reads = any(blk.reads(p) for p in call.ports)
-            fn = self._out_fns[li] if call.ports == full else (
-                blk.output_function_for(call.ports) or self._out_fns[li])
-            subset = call.ports != full and fn is not self._out_fns[li]
+            part = blk.output_function_for(call.ports) if call.ports != full else None
+            into = self._out_into[li] if part is None else None
+            fn = part or into or self._out_fns[li]
+            subset = part is not None
             env[f"f{k}"] = fn
-            expr = f"f{k}(t, {x_expr(li)}, {u_expr(li, reads)}, {p_expr(li)})"
+            args = f"t, {x_expr(li)}, {u_expr(li, reads)}, {p_expr(li)}"
             lines = []
             base = self.leaf_out[li].start
+            n_out = self.leaf_out[li].stop - base
+            if into is not None:
+                expr = buffer(f"B{li}", li, n_out)
+                lines.append(f"    f{k}({args}, {expr})")
+            else:
+                expr = f"f{k}({args})"
             if call.ports == full:
-                lines.append(store("YL", base, self.leaf_out[li].stop - base, expr, li))
+                lines.append(store("YL", base, n_out, expr, li))
             else:
                 # A block-provided kernel returns exactly these ports, concatenated; the full
                 # kernel returns all of them and only these are kept.
-                lines.append(f"    _o = {expr}")
+                if into is None:
+                    lines.append(f"    _o = {expr}")
+                    expr = "_o"
                 j = 0
                 for p in call.ports:
                     o, m = self.out_offset[(li, p)], blk.output_ports[p].size
                     src = j if subset else o - base
-                    lines.append(store("YL", o, m, f"_o[{src}:{src + m}]", li)
-                                 .replace(f"_o[{src}:{src + m}][0]", f"_o[{src}]"))
+                    lines.append(store("YL", o, m, f"{expr}[{src}:{src + m}]", li)
+                                 .replace(f"{expr}[{src}:{src + m}][0]", f"{expr}[{src}]"))
                     j += m
             out_lines += lines
             if k in needed:
                 rhs_lines += lines
         der_lines = []
         for li in self.stateful:
-            env[f"g{li}"] = self._der_fns[li]
             s = self.leaf_x[li]
-            der_lines.append(store("dL", s.start, s.stop - s.start,
-                                   f"g{li}(t, {x_expr(li)}, {u_expr(li)}, {p_expr(li)})", li))
+            args = f"t, {x_expr(li)}, {u_expr(li)}, {p_expr(li)}"
+            if self._der_into[li] is not None:
+                env[f"g{li}"] = self._der_into[li]
+                expr = buffer(f"D{li}", li, s.stop - s.start)
+                der_lines.append(f"    g{li}({args}, {expr})")
+            else:
+                env[f"g{li}"] = self._der_fns[li]
+                expr = f"g{li}({args})"
+            der_lines.append(store("dL", s.start, s.stop - s.start, expr, li))
         self.pruned_calls = [self.calls[k] for k in range(len(self.calls)) if k not in needed]
         env["dL"] = [0.0] * self.n_states
         uses_xl = any(scalar[li] and self.blocks[li].n_states for li in range(len(self.blocks)))
@@ -279,6 +306,31 @@ class CompiledModel:
         self.outputs: Callable[[float, np.ndarray], np.ndarray] = env["outputs"]
         self.rhs_into: Callable[[float, np.ndarray, np.ndarray], np.ndarray] = env["rhs"]
         self._env = env
+
+    # -- the compiled fast path -------------------------------------------------------------------
+    def fast_plan(self) -> FastPlan:
+        """The compiled fast path of this model (:mod:`blocksim.fast`), built on first use.
+
+        Building generates and compiles the model's numba module, or loads it from the disk
+        cache; later calls (and every :func:`blocksim.simulate` of this model) reuse it.
+        Parameters are passed at each call, so :meth:`set_param` needs no rebuild.
+
+        Raises:
+            FastPathError: the fast path cannot run this model (numba missing, a block not
+                compilable); the reason is remembered, so a second call fails at once.
+        """
+        plan = self.__dict__.get("_fast")
+        if plan is None:
+            from .fast import build_plan
+
+            try:
+                plan = build_plan(self)
+            except FastPathError as err:
+                plan = err
+            self._fast = plan
+        if isinstance(plan, FastPathError):
+            raise FastPathError(str(plan), plan.blocks)
+        return plan
 
     # -- the plain calls -------------------------------------------------------------------------
     def rhs(self, t: float, X: np.ndarray) -> np.ndarray:
@@ -360,13 +412,21 @@ class CompiledModel:
         """Which block function raises at (t, X): (block, "outputs"|"derivatives", error).
 
         Also flags a kernel that returns a bare scalar where a tuple or array is required.
+        Scalar kernels get lists of Python floats, as in the run, so that they fail the same
+        way (``1.0 / 0.0`` raises on floats; on numpy scalars it only warns).
         """
         Y = np.zeros(self.n_outputs)
+
+        def args(li: int) -> tuple:
+            x, u, p = X[self.leaf_x[li]], Y[self.gather[li]], self.P[self.leaf_p[li]]
+            if getattr(self.blocks[li], "scalar_kernel", False):
+                return t, x.tolist(), u.tolist(), p.tolist()
+            return t, x, u, p
+
         for call in self.calls:
             li = call.leaf
             try:
-                y = self._out_fns[li](t, X[self.leaf_x[li]], Y[self.gather[li]],
-                                      self.P[self.leaf_p[li]])
+                y = self._out_fns[li](*args(li))
                 if np.ndim(y) == 0:
                     raise TypeError("outputs() returned a bare scalar; return a tuple such as "
                                     "(value,) or an array")
@@ -380,8 +440,7 @@ class CompiledModel:
                 return self.leaves[li], "outputs", exc
         for li in self.stateful:
             try:
-                d = self._der_fns[li](t, X[self.leaf_x[li]], Y[self.gather[li]],
-                                      self.P[self.leaf_p[li]])
+                d = self._der_fns[li](*args(li))
                 if np.ndim(d) == 0:
                     raise TypeError("derivatives() returned a bare scalar; return a tuple such "
                                     "as (value,) or an array")

@@ -51,6 +51,22 @@ class SimulationError(BlocksimError):
         self.port = port
 
 
+class FastPathError(BlocksimError):
+    """The compiled fast path was required (``fast=True``) but cannot run this diagram.
+
+    ``blocks`` names the blocks that held it back (empty when the reason is elsewhere, such
+    as numba not being installed).
+    """
+
+    def __init__(self, message: str, blocks: Iterable[str] = ()):
+        super().__init__(message)
+        self.blocks = list(blocks)
+
+
+class FastPathWarning(UserWarning):
+    """``fast="auto"`` fell back to the plain path although numba is installed."""
+
+
 def suggest(name: str, candidates: Iterable[str]) -> str:
     """A ``" (did you mean 'x'?)"`` suffix naming the closest candidate, or ``""``."""
     cands = list(candidates)

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import math
+import os
 import time as _time
-from collections.abc import Iterable, Mapping, Sequence
+import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from typing import Any
 
 import numpy as np
 
 from .compile import CompiledModel
 from .diagram import Diagram
-from .errors import DiagramError, SimulationError
+from .errors import DiagramError, FastPathError, FastPathWarning, SimulationError
 from .results import SimulationResult
 from .solvers import (
     ADAPTIVE,
@@ -29,6 +33,71 @@ from .solvers import (
 
 #: Default number of logged samples when no log interval is given.
 DEFAULT_SAMPLES = 10_000
+
+FastMode = bool | str  # True, False or "auto"
+_FAST_DEFAULT: ContextVar[FastMode | None] = ContextVar("blocksim_fast_default", default=None)
+_FAST_WORDS = {"auto": "auto", "1": True, "true": True, "yes": True, "on": True,
+               "0": False, "false": False, "no": False, "off": False}
+
+
+def parse_fast(value: Any) -> FastMode:
+    """``True``, ``False`` or ``"auto"`` from a bool or a word (``"auto"``, ``"1"``, ``"off"``)."""
+    if isinstance(value, bool):
+        return value
+    word = _FAST_WORDS.get(str(value).strip().lower())
+    if word is None:
+        raise DiagramError(f"fast must be True, False or 'auto', got {value!r}")
+    return word
+
+
+def default_fast() -> FastMode:
+    """What ``simulate(fast=None)`` means: the innermost :func:`fast_default`, else the
+    ``BLOCKSIM_FAST`` environment variable, else ``"auto"``."""
+    mode = _FAST_DEFAULT.get()
+    if mode is None:
+        mode = parse_fast(os.environ.get("BLOCKSIM_FAST", "auto"))
+    return mode
+
+
+@contextmanager
+def fast_default(mode: Any) -> Iterator[None]:
+    """Within the ``with`` block, ``simulate(fast=None)`` means ``mode`` (the CLI's
+    ``--fast/--no-fast`` reach the runs a scenario runner makes this way)."""
+    token = _FAST_DEFAULT.set(parse_fast(mode))
+    try:
+        yield
+    finally:
+        _FAST_DEFAULT.reset(token)
+
+
+def choose_path(model: CompiledModel, fast: Any, solver: str) -> tuple[Any, dict[str, Any]]:
+    """The compiled plan to run (or ``None`` for the plain path) and the words saying why.
+
+    ``fast``: ``True`` requires the fast path (:class:`~blocksim.errors.FastPathError` with
+    the reason if impossible), ``False`` runs the plain path, ``"auto"`` the fast path when
+    numba is installed and every block compiles (with a :class:`FastPathWarning` naming the
+    blocks that held it back otherwise), ``None`` the process default (:func:`default_fast`).
+    """
+    from .fast import numba_available
+
+    mode = default_fast() if fast is None else parse_fast(fast)
+    if mode is False:
+        return None, {"used": False, "reason": "disabled (fast=False)"}
+    if not numba_available():
+        why = "numba is not installed (pip install 'blocksim[fast]')"
+        if mode is True:
+            raise FastPathError(f"{model.name}: the fast path was required but {why}")
+        return None, {"used": False, "reason": why}
+    try:
+        plan = model.fast_plan()
+        if solver in FIXED_STEP:
+            plan.prepare_loop()
+    except FastPathError as err:
+        if mode is True:
+            raise
+        warnings.warn(f"{err}; running on the plain path", FastPathWarning, stacklevel=3)
+        return None, {"used": False, "reason": str(err), "blocks": err.blocks}
+    return plan, dict(plan.info)
 
 
 def simulate(
@@ -48,6 +117,7 @@ def simulate(
     inputs: Mapping[str, Any] | None = None,
     breakpoints: Iterable[float] = (),
     progress: Progress | None = None,
+    fast: FastMode | None = None,
 ) -> SimulationResult:
     """Simulate ``system`` from ``t_start`` to ``t_end``.
 
@@ -62,10 +132,18 @@ def simulate(
         inputs: constant values of top-level exposed inputs for this run.
         breakpoints: extra times at which integration restarts (block breakpoints are added).
         progress: called now and then with the current time.
+        fast: ``"auto"`` runs the compiled fast path (:mod:`blocksim.fast`) when numba is
+            installed and every block compiles, else the plain path; ``True`` requires it;
+            ``False`` runs the plain path; ``None`` (default) means :func:`default_fast`
+            (``$BLOCKSIM_FAST``, else ``"auto"``). Both paths give the same numbers to
+            round-off. ``result.meta["fast_path"]`` says which ran, and why not the fast one.
+            The compiled plan is built once per model and cached on disk between runs; its
+            compile time is not part of ``meta["wall_time"]``.
 
     Raises:
         SimulationError: on a non-finite value or a solver failure; ``err.result`` holds the
             samples computed up to that point.
+        FastPathError: ``fast=True`` and the fast path cannot run this model.
     """
     model = system.build() if isinstance(system, Diagram) else system
     if solver not in SOLVERS:
@@ -87,8 +165,9 @@ def simulate(
         else:
             X0 = model.initial_state(x0)
         model.refresh_params()
+        plan, fast_meta = choose_path(model, fast, solver)
         return _run(model, float(t_start), float(t_end), solver, dt, rtol, atol, max_step,
-                    log_dt, log, X0, list(breakpoints), progress)
+                    log_dt, log, X0, list(breakpoints), progress, plan, fast_meta)
     finally:
         model.P[:] = saved_p
         model.refresh_params()
@@ -96,7 +175,8 @@ def simulate(
 
 def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rtol: float,
          atol: float, max_step: float, log_dt: float | None, log: Iterable[str] | None,
-         X0: np.ndarray, extra_bps: list[float], progress: Progress | None) -> SimulationResult:
+         X0: np.ndarray, extra_bps: list[float], progress: Progress | None, plan: Any = None,
+         fast_meta: dict[str, Any] | None = None) -> SimulationResult:
     bps = sorted({b for b in [*model.breakpoints(), *extra_bps] if t0 < b < t1})
     keep, signals = _log_layout(model, log)
     span = t1 - t0
@@ -113,6 +193,7 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
         "diagram": model.name, "source": model.source, "solver": solver, "t_start": t0,
         "t_end": t1, "breakpoints": bps, "log_dt": log_dt,
         **({"dt": dt} if solver in FIXED_STEP else {"rtol": rtol, "atol": atol}),
+        "fast_path": fast_meta or {"used": False, "reason": "disabled (fast=False)"},
     }
     wall0 = _time.perf_counter()
     traj = Trajectory()
@@ -127,14 +208,22 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
             near = np.where(t_log - grid[pos - 1] <= grid[pos] - t_log, pos - 1, pos)
             log_mask = np.zeros(len(grid) - 1, dtype=bool)
             log_mask[near[near < len(grid) - 1]] = True
-            integrate_fixed(model.rhs_into, model.outputs, X0, grid, log_mask, set(bps), solver,
-                            keep, progress, traj)
+            if plan is not None:
+                plan.integrate_fixed(X0, grid, log_mask, set(bps), solver, keep, progress, traj)
+            else:
+                integrate_fixed(model.rhs_into, model.outputs, X0, grid, log_mask, set(bps),
+                                solver, keep, progress, traj)
         else:
             edges = [t0, *bps, t1]
             pieces = list(zip(edges[:-1], edges[1:], strict=True))
             # traj is passed in so that a failure keeps the samples computed before it.
-            integrate_adaptive(model.rhs, model.outputs, X0, pieces, t_log, solver, rtol, atol,
-                               max_step, keep, progress, traj)
+            if plan is not None:
+                integrate_adaptive(plan.rhs_checked, plan.outputs, X0, pieces, t_log, solver,
+                                   rtol, atol, max_step, keep, progress, traj,
+                                   rhs_checks_finite=True)
+            else:
+                integrate_adaptive(model.rhs, model.outputs, X0, pieces, t_log, solver, rtol,
+                                   atol, max_step, keep, progress, traj)
     except NonFinite as e:
         where = (model.diagnose(e.t, e.x_good)
                  or (model.diagnose(e.t, e.x_bad) if e.x_bad is not None else None)
@@ -195,4 +284,5 @@ def _log_layout(model: CompiledModel, log: Iterable[str] | None):
     return idx, signals
 
 
-__all__ = ["simulate", "ADAPTIVE", "FIXED_STEP", "SOLVERS"]
+__all__ = ["simulate", "choose_path", "default_fast", "fast_default", "parse_fast", "ADAPTIVE",
+           "FIXED_STEP", "SOLVERS"]

@@ -215,12 +215,17 @@ def integrate_adaptive(
     keep: np.ndarray | None,
     progress: Progress | None = None,
     traj: Trajectory | None = None,
+    rhs_checks_finite: bool = False,
 ) -> Trajectory:
     """Adaptive integration piece by piece with scipy's solvers (the ones ``solve_ivp`` uses).
 
     The solver object is stepped here rather than through ``solve_ivp`` so that the samples
     of every accepted step are already in ``traj`` when a later evaluation fails: the caller
     passes ``traj`` in and keeps everything computed up to the failure.
+
+    With ``rhs_checks_finite``, ``rhs(t, x)`` itself returns ``None`` when ``x`` or ``x'`` is
+    not finite (the compiled path checks in its own loop, for a fraction of the cost of two
+    numpy reductions per evaluation).
     """
     traj = traj if traj is not None else Trajectory()
     X = x0.copy()
@@ -237,7 +242,11 @@ def integrate_adaptive(
                 d = rhs(t if t < _b else _bm, x)
             except Exception as exc:  # a block function raised: say where
                 raise KernelFault(t, x.copy(), exc) from exc
-            if not (isfinite(d).all() and isfinite(x).all()):
+            if rhs_checks_finite:
+                bad = d is None
+            else:
+                bad = not (isfinite(d).all() and isfinite(x).all())
+            if bad:
                 raise NonFinite(t, last[1].copy(), last[0], x.copy())
             return d
 

@@ -93,14 +93,14 @@ class LTI(Block):
     # Written as loops over the flat matrices (row-major in p): compiled, this is the fastest
     # form; on the plain path, for the small systems blocks usually are, it beats reshaping
     # and matrix products on tiny numpy arrays.
+    # In place (Block.outputs_into): the sizes depend on the instance.
     @staticmethod
-    def outputs(t, x, u, p):
+    def outputs_into(t, x, u, p, y):
         n = len(x)
         m = len(u)
-        q = (len(p) - n * n - n * m) // (n + m)
+        q = len(y)
         c0 = n * n + n * m
         d0 = c0 + q * n
-        y = [0.0] * q
         for r in range(q):
             acc = 0.0
             for j in range(n):
@@ -108,14 +108,12 @@ class LTI(Block):
             for j in range(m):
                 acc += p[d0 + r * m + j] * u[j]
             y[r] = acc
-        return y
 
     @staticmethod
-    def derivatives(t, x, u, p):
+    def derivatives_into(t, x, u, p, dx):
         n = len(x)
         m = len(u)
         b0 = n * n
-        dx = [0.0] * n
         for r in range(n):
             acc = 0.0
             for j in range(n):
@@ -123,7 +121,6 @@ class LTI(Block):
             for j in range(m):
                 acc += p[b0 + r * m + j] * u[j]
             dx[r] = acc
-        return dx
 
     def jacobian(self, t, x, u, p):
         A, B, C, D = self._mats

@@ -33,15 +33,15 @@ class Sum(Block):
                          params={"signs": [1.0 if s == "+" else -1.0 for s in signs]})
 
     @staticmethod
-    def outputs(t, x, u, p):
+    def outputs_into(t, x, u, p, y):
+        # In place (Block.outputs_into): the output length depends on the instance.
         n = len(p)
-        m = len(u) // n
-        y = [0.0] * m
-        for k in range(n):
-            s = p[k]
-            for i in range(m):
-                y[i] += s * u[k * m + i]
-        return y
+        m = len(y)
+        for i in range(m):
+            acc = 0.0
+            for k in range(n):
+                acc += p[k] * u[k * m + i]
+            y[i] = acc
 
     def jacobian(self, t, x, u, p):
         m = u.shape[0] // p.shape[0]
@@ -70,21 +70,22 @@ class Gain(Block):
                          params={"k": K, "rows": float(K.shape[0]) if K.ndim == 2 else 0.0})
 
     @staticmethod
-    def outputs(t, x, u, p):
+    def outputs_into(t, x, u, p, y):
         m = len(u)
-        rows = int(p[len(p) - 1])
-        if rows == 0:  # scalar gain (p = [k, 0]) or element-wise gains (p = [k_0..k_m-1, 0])
-            if len(p) == 2:
+        if p[len(p) - 1] == 0.0:
+            if len(p) == 2:  # scalar gain: p = [k, 0]
                 k = p[0]
-                return [k * u[i] for i in range(m)]
-            return [p[i] * u[i] for i in range(m)]
-        y = [0.0] * rows  # matrix gain, row-major in p
-        for r in range(rows):
+                for i in range(m):
+                    y[i] = k * u[i]
+            else:  # element-wise gains: p = [k_0..k_m-1, 0]
+                for i in range(m):
+                    y[i] = p[i] * u[i]
+            return
+        for r in range(len(y)):  # matrix gain, row-major in p = [K..., rows]
             acc = 0.0
             for c in range(m):
                 acc += p[r * m + c] * u[c]
             y[r] = acc
-        return y
 
     def jacobian(self, t, x, u, p):
         n = int(p[-1])
@@ -108,14 +109,14 @@ class Product(Block):
                          params={"powers": [1.0 if o == "*" else -1.0 for o in ops]})
 
     @staticmethod
-    def outputs(t, x, u, p):
+    def outputs_into(t, x, u, p, y):
         n = len(p)
-        m = len(u) // n
-        y = [1.0] * m
-        for k in range(n):
-            for i in range(m):
+        m = len(y)
+        for i in range(m):
+            acc = 1.0
+            for k in range(n):
                 if p[k] > 0:
-                    y[i] *= u[k * m + i]
+                    acc *= u[k * m + i]
                 else:
-                    y[i] /= u[k * m + i]
-        return y
+                    acc /= u[k * m + i]
+            y[i] = acc

@@ -33,6 +33,7 @@ class Saturation(Block):
                          params={"lower": lo, "upper": hi})
 
     @staticmethod
-    def outputs(t, x, u, p):
+    def outputs_into(t, x, u, p, y):
         n = len(u)
-        return [min(max(u[i], p[i]), p[n + i]) for i in range(n)]
+        for i in range(n):
+            y[i] = min(max(u[i], p[i]), p[n + i])

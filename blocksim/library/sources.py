@@ -40,7 +40,9 @@ class Step(Block):
 
     @staticmethod
     def outputs(t, x, u, p):
-        n = (len(p) - 1) // 2
+        # p = [t_step, initial..., final...]. Halved with a shift: compiled, an integer
+        # division costs more than the rest of this kernel.
+        n = (len(p) - 1) >> 1
         if t >= p[0]:
             return p[1 + n:1 + 2 * n]
         return p[1:1 + n]

@@ -1,0 +1,51 @@
+"""The compiled fast path: a diagram's whole right-hand side (and fixed-step loop) in numba.
+
+From a :class:`~blocksim.compile.CompiledModel` it generates one Python module: a straight-line
+right-hand side calling the blocks' own ``outputs``/``derivatives`` functions (compiled by
+numba: the same code the plain path runs), the logging outputs, and the RK4/Euler loop with
+logging, breakpoints and non-finite detection. The module is cached on disk, so only the first
+run of a diagram pays for compilation (:mod:`blocksim.fast.cache`).
+
+Use it through :func:`blocksim.simulate` (``fast="auto"``, ``True`` or ``False``) or
+:meth:`blocksim.CompiledModel.fast_plan`. numba is optional (``pip install 'blocksim[fast]'``);
+importing this package does not import it.
+
+Blocks whose kernels call plain-path accelerators register the numba-compatible originals with
+:func:`register_compiled_alias` (or :func:`compiled_as`).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import TYPE_CHECKING, Any
+
+from .registry import compiled_alias_of, compiled_as, register_compiled_alias
+
+if TYPE_CHECKING:
+    from .plan import FastPlan
+
+__all__ = ["FastPlan", "build_plan", "compiled_alias_of", "compiled_as", "numba_available",
+           "register_compiled_alias"]
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported (without importing it)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def build_plan(model: Any) -> FastPlan:
+    """Compile ``model`` (or load it from the cache); see :func:`blocksim.fast.plan.build_plan`.
+
+    Prefer :meth:`blocksim.CompiledModel.fast_plan`, which builds once per model.
+    """
+    from .plan import build_plan as _build
+
+    return _build(model)
+
+
+def __getattr__(name: str) -> Any:
+    if name == "FastPlan":
+        from .plan import FastPlan
+
+        return FastPlan
+    raise AttributeError(name)

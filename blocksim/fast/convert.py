@@ -1,0 +1,211 @@
+"""numba versions of block kernels: the same functions, with what they refer to resolved.
+
+numba compiles a function from its bytecode and freezes the globals it refers to at compile
+time. A kernel's globals can stay as they are when they are numbers, arrays, tuples, ``math``,
+``numpy`` or jitted functions; everything else needs a compiled counterpart, found here:
+
+* a plain Python function (a helper such as ``condition_2x2``, a static method called as
+  ``Plant._xdot``, an Expression's generated function) is compiled the same way, recursively:
+  the very same code object, with its own globals and closure cells resolved;
+* a function registered with :func:`blocksim.fast.register_compiled_alias` is replaced by its
+  compiled counterpart;
+* a module, class or namespace whose attributes a kernel uses (``K.rhs``, ``Plant._xdot``,
+  ``M.speed_of_sound_1d``) is replaced by a stand-in module holding the resolved attributes,
+  since numba resolves ``module.attribute`` at compile time but cannot type a class or a
+  ``SimpleNamespace``.
+
+Nothing is copied or rewritten at the source level: the code objects are the ones the plain
+path runs. The converter also fingerprints everything it reaches (code, constants, arrays),
+which is what keys the disk cache: a changed kernel or helper gives a new compiled module.
+"""
+
+from __future__ import annotations
+
+import builtins
+import hashlib
+import sys
+import types
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from .registry import compiled_alias_of
+
+# Modules numba understands natively; kept as they are.
+_NATIVE_MODULES = {"math", "cmath", "numpy", "numba", "operator"}
+
+#: Functions with at most this much bytecode are inlined where they are called.
+INLINE_MAX_BYTECODE = 600
+
+# Where a function whose module cannot be imported (made with exec) says it lives: numba
+# pickles a cached function's environment by module name and imports it again on load.
+_FALLBACK_MODULE = __name__
+
+
+def _code_names(code: types.CodeType) -> set[str]:
+    """Every name a code object and its nested code objects (comprehensions) refer to."""
+    names = set(code.co_names)
+    for c in code.co_consts:
+        if isinstance(c, types.CodeType):
+            names |= _code_names(c)
+    return names
+
+
+def _code_digest(code: types.CodeType, h: Any) -> None:
+    h.update(code.co_code)
+    h.update(repr((code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars,
+                   code.co_argcount, code.co_kwonlyargcount, code.co_flags)).encode())
+    for c in code.co_consts:
+        if isinstance(c, types.CodeType):
+            _code_digest(c, h)
+        elif isinstance(c, frozenset):  # ``x in {...}``: its repr's order varies by process
+            h.update(repr(sorted(repr(v) for v in c)).encode())
+        else:
+            h.update(repr((type(c).__name__, c)).encode())
+
+
+def _value_digest(v: Any) -> str:
+    """A stable description of a constant (no memory addresses, no hash-order effects)."""
+    if isinstance(v, np.ndarray):
+        return f"array {v.dtype} {v.shape} {hashlib.sha256(v.tobytes()).hexdigest()}"
+    if isinstance(v, (bool, int, float, complex, str, bytes, type(None), np.generic)):
+        return f"{type(v).__name__} {v!r}"
+    if isinstance(v, tuple):
+        return "(" + ", ".join(_value_digest(e) for e in v) + ")"
+    return f"{type(v).__module__}.{type(v).__qualname__}"
+
+
+def _is_plain_type(obj: Any) -> bool:
+    """Builtin and numpy types (``float``, ``np.float64``): numba knows them."""
+    return isinstance(obj, type) and (obj.__module__ == "builtins"
+                                      or obj.__module__.split(".")[0] == "numpy"
+                                      or issubclass(obj, np.generic))
+
+
+class Converter:
+    """Turns kernels into numba dispatchers (compiled lazily) and fingerprints them.
+
+    One converter serves one compiled module, so that a helper shared by several kernels is
+    compiled once.
+    """
+
+    def __init__(self) -> None:
+        import numba
+        from numba.core.dispatcher import Dispatcher
+
+        self._njit = numba.njit
+        self._dispatcher = Dispatcher
+        self._memo: dict[int, Any] = {}
+        self._pinned: list[Any] = []  # originals stay alive, so their ids stay unique
+        self._parts: list[str] = []
+
+    # -- public -----------------------------------------------------------------------------
+    def kernel(self, fn: Callable[..., Any], where: str) -> Any:
+        """The numba dispatcher for kernel ``fn`` (``where`` names it in the fingerprint)."""
+        self._parts.append(f"kernel {where}")
+        return self._value(fn, set(), where)
+
+    def fingerprint(self) -> str:
+        """Hash of everything converted so far (code, constants, aliases, in visit order)."""
+        return hashlib.sha256("\n".join(self._parts).encode()).hexdigest()
+
+    # -- conversion ---------------------------------------------------------------------------
+    def _value(self, obj: Any, names: set[str], where: str) -> Any:
+        alias = compiled_alias_of(obj)
+        if alias is not None:
+            self._parts.append(f"alias {where}")
+            return self._value(alias, names, where)
+        if isinstance(obj, self._dispatcher):
+            h = hashlib.sha256()
+            _code_digest(obj.py_func.__code__, h)
+            self._parts.append(f"dispatcher {where} {h.hexdigest()}")
+            return obj
+        if isinstance(obj, types.FunctionType):
+            return self._function(obj)
+        if isinstance(obj, types.ModuleType):
+            if obj.__name__.split(".")[0] in _NATIVE_MODULES:
+                self._parts.append(f"module {where} {obj.__name__}")
+                return obj
+            return self._proxy(obj, names, where)
+        if isinstance(obj, (types.BuiltinFunctionType, types.BuiltinMethodType, np.ufunc)):
+            self._parts.append(f"builtin {where} {getattr(obj, '__module__', '')}."
+                               f"{getattr(obj, '__name__', '')}")
+            return obj
+        if isinstance(obj, (bool, int, float, complex, str, bytes, type(None), np.ndarray,
+                            np.generic)):
+            self._parts.append(f"const {where} {_value_digest(obj)}")
+            return obj
+        if isinstance(obj, tuple):
+            return tuple(self._value(v, names, f"{where}[{i}]") for i, v in enumerate(obj))
+        if _is_plain_type(obj) or (isinstance(obj, type) and issubclass(obj, BaseException)):
+            self._parts.append(f"type {where} {obj.__module__}.{obj.__qualname__}")
+            return obj
+        if isinstance(obj, (type, types.SimpleNamespace)) or hasattr(obj, "__dict__"):
+            return self._proxy(obj, names, where)
+        # Anything else is left to numba, which either knows it or reports the kernel.
+        self._parts.append(f"object {where} {type(obj).__module__}.{type(obj).__qualname__}")
+        return obj
+
+    def _function(self, fn: types.FunctionType) -> Any:
+        done = self._memo.get(id(fn))
+        if done is not None:
+            return done
+        h = hashlib.sha256()
+        _code_digest(fn.__code__, h)
+        small = len(fn.__code__.co_code) <= INLINE_MAX_BYTECODE
+        self._parts.append(f"function {fn.__module__}.{fn.__qualname__} {h.hexdigest()} "
+                           f"{_value_digest(fn.__defaults__)} inline={small}")
+        old_globals = fn.__globals__
+        new_globals = dict(old_globals)
+        new_globals.setdefault("__builtins__", builtins)
+        cells = None
+        if fn.__closure__:
+            cells = tuple(types.CellType() for _ in fn.__closure__)
+        new = types.FunctionType(fn.__code__, new_globals, fn.__name__, fn.__defaults__, cells)
+        new.__qualname__ = fn.__qualname__
+        new.__kwdefaults__ = fn.__kwdefaults__
+        new.__module__ = fn.__module__ if fn.__module__ in sys.modules else _FALLBACK_MODULE
+        # Small functions are inlined into the generated right-hand side at numba's IR level:
+        # LLVM alone leaves most in-place kernels as calls, with their views' bookkeeping;
+        # inlined, a Sum of two scalars is one addition. Large ones (the generated AHV
+        # equations) stay calls: inlining them would cost compile time and gain nothing.
+        disp = self._njit(new, inline="always" if small else "never")
+        # Registered before the references are resolved: a helper may refer back to this
+        # function (Plant._xdot and Plant._true_params through the class).
+        self._memo[id(fn)] = disp
+        self._pinned.append(fn)
+        names = _code_names(fn.__code__)
+        for name in sorted(names):
+            if name in old_globals:
+                new_globals[name] = self._value(old_globals[name], names,
+                                                f"{fn.__qualname__}:{name}")
+        if cells is not None:
+            for name, old, cell in zip(fn.__code__.co_freevars, fn.__closure__, cells,
+                                       strict=True):
+                try:
+                    content = old.cell_contents
+                except ValueError:  # an empty cell: nothing to resolve
+                    continue
+                cell.cell_contents = self._value(content, names, f"{fn.__qualname__}:{name}")
+        return disp
+
+    def _proxy(self, obj: Any, names: set[str], where: str) -> types.ModuleType:
+        mod = self._memo.get(id(obj))
+        if mod is None:
+            label = getattr(obj, "__name__", type(obj).__name__)
+            mod = types.ModuleType(f"blocksim_fast_proxy.{label}")
+            self._memo[id(obj)] = mod
+            self._pinned.append(obj)
+        added = []
+        for name in sorted(names):
+            if name.startswith("__") or name in mod.__dict__:
+                continue
+            try:
+                v = getattr(obj, name)
+            except Exception:  # not an attribute of this object (the name is used elsewhere)
+                continue
+            setattr(mod, name, self._value(v, names, f"{where}.{name}"))
+            added.append(name)
+        self._parts.append(f"proxy {where} {added}")
+        return mod
