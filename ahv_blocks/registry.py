@@ -46,3 +46,7 @@ def register(registrar: Any = None) -> None:
     from .scenario import run_main_job
 
     registrar.register_runner("ahv.main_job", run_main_job)
+    # Campaign metrics (blocksim sweep): ahv.scenario resolves like the ahv.* block types.
+    from .campaign import register_metrics
+
+    register_metrics()

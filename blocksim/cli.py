@@ -1,4 +1,5 @@
-"""The ``blocksim`` command line: check, run, graph, linearize and list diagram files.
+"""The ``blocksim`` command line: check, run, graph, linearize and list diagram files, and
+sweep robustness campaigns (:mod:`blocksim.campaign`).
 
 Exit codes: 0 success, 2 bad input (a malformed file, unknown names, bad arguments), 1 a
 simulation that failed (its partial result is saved), 130 interrupted.
@@ -15,6 +16,7 @@ import sys
 import tempfile
 import time
 import traceback
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
@@ -199,7 +201,29 @@ def _all_wires(d) -> list:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    """Simulate with the file's settings, or hand over to the file's registered runner."""
+    """Simulate with the file's settings, or hand over to the file's registered runner.
+
+    ``--fast``/``--no-fast`` reach every simulation of the run, the runner's too, through
+    :func:`blocksim.simulate.fast_default`.
+    """
+    from .errors import FastPathWarning
+    from .simulate import fast_default
+
+    mode = "auto" if args.fast is None else args.fast
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, FastPathWarning):
+            print(f"blocksim: note: {message}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings(), fast_default(mode):
+        warnings.showwarning = show
+        return _run_command(args)
+
+
+def _run_command(args: argparse.Namespace) -> int:
     spec = _load(args)
     overrides = _overrides(args)
     spec = spec.with_solver(method=args.solver, dt=args.dt, log_dt=args.log_dt)
@@ -299,7 +323,18 @@ def _print_run_summary(spec, result, settings, placed: list[Path]) -> None:
         print(f"  {name} = {val} at t = {result.t[-1]:g} s")
     if len(result.signals) > len(shown):
         print(f"  ... and {len(result.signals) - len(shown)} more signals")
+    print(f"  {_describe_path(m.get('fast_path', {}))}")
     print("  wrote " + ", ".join(str(p) for p in placed))
+
+
+def _describe_path(fp: dict[str, Any]) -> str:
+    """One line on which path ran: ``fast path (compiled; cache hit, 0.12 s)`` or why not."""
+    if fp.get("used"):
+        how = {"hit": "loaded from the cache", "miss": "compiled and cached",
+               "memory": "already loaded"}.get(fp.get("cache", ""), "compiled")
+        seconds = fp.get("compile_s", 0.0) + fp.get("loop_compile_s", 0.0)
+        return f"fast path ({how} in {seconds:.2g} s)"
+    return f"plain path: {fp.get('reason', 'fast path not used')}"
 
 
 def _safe(name: str) -> str:
@@ -463,6 +498,24 @@ def cmd_types(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run (or resume) a robustness campaign; exit codes in blocksim.campaign.sweep."""
+    from .campaign.store import CampaignBusy
+    from .campaign.sweep import sweep
+
+    for opt in ("workers", "chunk_size", "limit"):
+        v = getattr(args, opt)
+        if v is not None and (v < 0 or (v == 0 and opt != "workers")):
+            raise UsageError(f"--{opt.replace('_', '-')} must be "
+                             f"{'0 or more' if opt == 'workers' else 'positive'}, got {v}")
+    try:
+        return sweep(args.campaign, out=args.out, workers=args.workers,
+                     scheduler=args.scheduler, chunk_size=args.chunk_size, limit=args.limit,
+                     restart=args.restart, progress=args.progress, plots=not args.no_plots)
+    except CampaignBusy as e:
+        raise UsageError(str(e)) from None
+
+
 # -- argument parsing ---------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for documentation and tests)."""
@@ -511,6 +564,11 @@ def build_parser() -> argparse.ArgumentParser:
                          f"{PROGRESS_DELAY:g} s (default auto)")
     sp.add_argument("--no-runner", action="store_true",
                     help="ignore the file's [run] runner and do a single simulation")
+    sp.add_argument("--fast", action=argparse.BooleanOptionalAction, default=None,
+                    help="--fast: require the compiled fast path (numba; error if a block "
+                         "cannot be compiled); --no-fast: the plain Python path. Default: "
+                         "the fast path when numba is installed and every block compiles "
+                         "($BLOCKSIM_FAST=0/1 changes the default)")
     sp.set_defaults(func=cmd_run)
 
     sp = sub.add_parser("graph", help="draw a diagram (PNG, SVG, PDF or DOT)",
@@ -552,6 +610,41 @@ def build_parser() -> argparse.ArgumentParser:
                                     "parameters, and registered scenario runners.")
     sp.add_argument("names", nargs="*", metavar="TYPE", help="describe these types in detail")
     sp.set_defaults(func=cmd_types)
+
+    sp = sub.add_parser("sweep", help="run a robustness campaign (many runs, in chunks; "
+                                      "resumable)",
+                        description="Run the campaign CAMPAIGN (format: "
+                                    "docs/campaign-format.md): every case's run, metrics and "
+                                    "criteria, in chunks written to DIR as they finish; run "
+                                    "the same command again to resume after an interruption. "
+                                    "Ends with summary.json, plots/ and a printed summary.",
+                        epilog="Exit codes: 0 every case met every criterion, 1 some case "
+                               "failed a criterion or raised, 2 bad campaign file or "
+                               "arguments, 3 workers or scheduler failed, 130 interrupted "
+                               "(after 3 and 130 the same command resumes).")
+    sp.add_argument("campaign", metavar="CAMPAIGN", help="campaign file (.toml)")
+    sp.add_argument("--out", metavar="DIR", help="output directory (default out/<campaign "
+                                                 "name>)")
+    sp.add_argument("--workers", type=int, metavar="N",
+                    help="worker processes (default: the number of CPUs; 0: run in this "
+                         "process); with --scheduler local, the LocalCluster's size")
+    sp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="run the chunks on a Dask cluster: a scheduler address "
+                         "(tcp://host:8786), or 'local' for an embedded LocalCluster (needs "
+                         "pip install 'blocksim[dask]')")
+    sp.add_argument("--chunk-size", type=int, metavar="N",
+                    help="cases per chunk (default: the campaign file's, else 8); an existing "
+                         "output folder must be resumed with its own chunk size")
+    sp.add_argument("--limit", type=int, metavar="N",
+                    help="run only the first N cases (a later run without --limit goes on "
+                         "from there)")
+    sp.add_argument("--restart", action="store_true",
+                    help="discard the results already in DIR (also those of another or a "
+                         "changed campaign)")
+    sp.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                    help="progress bar with runs/s on stderr (auto: on a terminal)")
+    sp.add_argument("--no-plots", action="store_true", help="write no plots")
+    sp.set_defaults(func=cmd_sweep)
     return p
 
 
