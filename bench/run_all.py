@@ -70,6 +70,8 @@ SLOW_S = 60.0
 FAST_RUNS = 5
 
 PARTS = ("tdndo", "ahv", "scaling", "profile")
+#: Address-space cap of the fast-path compilations of part (c), bytes.
+MEMORY_CAP = 8 << 30
 PEERS = {  # entry -> (script, environment)
     "pathsim": ("pathsim_loop.py", envs.PEERS_ENV),
     "bdsim": ("bdsim_loop.py", envs.PEERS_ENV),
@@ -387,14 +389,26 @@ def chain_fast_subprocess(n_blocks: int, t_end: float, budget: float) -> dict[st
     stopped and reported rather than holding up the suite."""
     code = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); from bench.run_all import "
             f"chain_fast_worker; chain_fast_worker({n_blocks}, {t_end!r})")
+
+    def limit_memory() -> None:
+        # Compiling the 1000-block chain grew past the machine's 24 GB and was OOM-killed;
+        # capped, it fails alone instead of pushing other people's processes out of memory.
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+
     try:
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           timeout=budget, check=False, cwd=ROOT)
+                           timeout=budget, check=False, cwd=ROOT, preexec_fn=limit_memory)
     except subprocess.TimeoutExpired:
         return {"status": f"compile + runs > {budget:.0f} s (stopped)"}
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
     if p.returncode != 0 or not lines:
-        return {"status": "failed", "note": p.stderr.strip()[-1500:]}
+        why = (f"killed by signal {-p.returncode}" if p.returncode < 0
+               else f"exit status {p.returncode}")
+        if "bad_alloc" in p.stderr or "MemoryError" in p.stderr:
+            why = f"compilation ran out of memory under a {MEMORY_CAP >> 30} GB cap"
+        return {"status": f"failed ({why})", "note": p.stderr.strip()[-1500:]}
     return json.loads(lines[-1])
 
 

@@ -246,7 +246,10 @@ def test_resume_after_sigkill_recomputes_only_missing_chunks(write_campaign, tmp
     assert "output o: 1 of 12 chunks done, computing 11 (22 cases)" in p.stdout, p.stdout
     assert (first.stat().st_mtime_ns, first.stat().st_ino) == kept
     log = (tmp_path / "o" / "sweep.log").read_text()
-    assert log.count("computed chunk 0 ") == 1 and log.count("computed chunk") == 12
+    # The kill may land between chunk 0's rename and its log line: the rerun computed the
+    # other eleven chunks, and chunk 0 was logged at most once (by the killed run).
+    n0 = log.count("computed chunk 0 ")
+    assert n0 <= 1 and log.count("computed chunk") == 11 + n0, log
     assert not list(chunks.glob(".*.tmp"))
     # identical to an uninterrupted run
     p = subprocess.run([*cmd[:6], "ref", *cmd[7:]], cwd=tmp_path, env=_env(plug),
