@@ -223,10 +223,13 @@ def _scaling(d: dict[str, Any]) -> list[str]:
            "Build = parse + build (flatten, check, schedule, code generation). Cost per RHS "
            "evaluation from an RK4 run (median of 3).", "",
            "| blocks | states | build | plain: µs per RHS | µs per block | fast: µs per RHS "
-           "| fast: first call (compile) |", "|---|---|---|---|---|---|---|"]
+           "| fast: first call (compile, or load of the cached plan) |",
+           "|---|---|---|---|---|---|---|"]
     for _n, r in d.get("sizes", {}).items():
         p, f = r.get("plain", {}), r.get("fast", {})
         fus = format(f["us_per_rhs"], ".2f") if _ok(f) else f.get("status", "–")
+        if not _ok(f) and f.get("note"):
+            fus += ": " + f["note"].strip().splitlines()[0]
         ffc = f"{_s(f.get('first_call_s'))} s" if _ok(f) else "–"
         out.append(f"| {r['blocks']} | {r['states']} | {_s(r['build_s'])} s | "
                    f"{p['us_per_rhs']:.1f} | {p['us_per_block']:.2f} | {fus} | {ffc} |")

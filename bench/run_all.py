@@ -6,6 +6,7 @@ Run from the repository root with blocksim's environment::
     python bench/run_all.py --quick          # short horizons: a smoke test (about 3 min;
                                              # writes bench/_out/quick/, not RESULTS.md)
     python bench/run_all.py --skip-peers     # blocksim and the floors only
+    python bench/run_all.py --report-only    # RESULTS.md again from bench/_out/*.json
     python bench/run_all.py --only tdndo     # one part (tdndo, ahv, scaling, profile) or entry
                                              # (blocksim, floors, pathsim, bdsim, control, simupy)
 
@@ -406,7 +407,7 @@ def chain_fast_subprocess(n_blocks: int, t_end: float, budget: float) -> dict[st
     if p.returncode != 0 or not lines:
         why = (f"killed by signal {-p.returncode}" if p.returncode < 0
                else f"exit status {p.returncode}")
-        if "bad_alloc" in p.stderr or "MemoryError" in p.stderr:
+        if any(w in p.stderr for w in ("bad_alloc", "MemoryError", "out of memory")):
             why = f"compilation ran out of memory under a {MEMORY_CAP >> 30} GB cap"
         return {"status": f"failed ({why})", "note": p.stderr.strip()[-1500:]}
     return json.loads(lines[-1])
@@ -533,7 +534,11 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"parts ({', '.join(PARTS)}) or td-ndo entries "
                          f"({', '.join(TDNDO_ENTRIES)})")
     ap.add_argument("--note", default="", help="a line for RESULTS.md (e.g. machine load)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="run nothing: write RESULTS.md again from bench/_out/*.json")
     args = ap.parse_args(argv)
+    if args.report_only:
+        args.only = ",".join(PARTS)
     parts, entries = parse_only(args.only)
     # A quick run must never overwrite the results of a full one.
     out_dir = OUT / "quick" if args.quick else OUT
@@ -553,7 +558,7 @@ def main(argv: list[str] | None = None) -> int:
         "profile": lambda: part_profile(2.0 if args.quick else 30.0),
     }
     for part in PARTS:
-        if part not in parts:
+        if part not in parts or args.report_only:
             continue
         try:
             res = runners[part]()
@@ -568,9 +573,13 @@ def main(argv: list[str] | None = None) -> int:
         (out_dir / f"{part}.json").write_text(json.dumps(res, indent=2, default=_json_default)
                                               + "\n")
         log(f"written {(out_dir / f'{part}.json').relative_to(ROOT)}")
-    machine = report.machine_info({e.name: e.versions() for e in
-                                   (envs.PEERS_ENV, envs.SIMUPY_ENV)})
-    (out_dir / "machine.json").write_text(json.dumps(machine, indent=2) + "\n")
+    saved = _load(out_dir / "machine.json") if args.report_only else None
+    if saved:  # the machine and revision of the run, not of this re-rendering
+        machine = {**saved, "date": time.strftime("%Y-%m-%d %H:%M %Z")}
+    else:
+        machine = report.machine_info({e.name: e.versions() for e in
+                                       (envs.PEERS_ENV, envs.SIMUPY_ENV)})
+        (out_dir / "machine.json").write_text(json.dumps(machine, indent=2) + "\n")
     text = report.render({p: _load(out_dir / f"{p}.json") for p in PARTS}, machine)
     results_md.write_text(text)
     log(f"written {results_md.relative_to(ROOT)}")
