@@ -511,7 +511,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         return sweep(args.campaign, out=args.out, workers=args.workers,
                      scheduler=args.scheduler, chunk_size=args.chunk_size, limit=args.limit,
-                     restart=args.restart, progress=args.progress, plots=not args.no_plots)
+                     restart=args.restart, progress=args.progress, plots=not args.no_plots,
+                     fast=args.fast)
     except CampaignBusy as e:
         raise UsageError(str(e)) from None
 
@@ -644,6 +645,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
                     help="progress bar with runs/s on stderr (auto: on a terminal)")
     sp.add_argument("--no-plots", action="store_true", help="write no plots")
+    sp.add_argument("--fast", action=argparse.BooleanOptionalAction, default=None,
+                    help="--fast: require the compiled fast path in every run; --no-fast: the "
+                         "plain Python path. Default: the fast path when numba is installed "
+                         "and every block compiles (set in the workers' environment as "
+                         "BLOCKSIM_FAST)")
     sp.set_defaults(func=cmd_sweep)
     return p
 

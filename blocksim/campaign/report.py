@@ -55,14 +55,25 @@ def varied_columns(plan: Plan, data: CampaignData) -> list[int]:
         P[:, j])]
 
 
-def sensitivity(plan: Plan, data: CampaignData, metric: str) -> dict[str, Any]:
-    """Spearman rank correlation and standardized linear-fit coefficient of every varied
-    column against ``metric``; ranked by ``|spearman|``.
+#: The worst cases of the tail analysis: this fraction of the cases (at least 5).
+TAIL_FRACTION = 0.1
 
-    The rank correlation uses every simulated case with a non-NaN metric (an infinite value,
-    a recovery that never came, simply ranks last); the linear fit the finite ones.
+
+def sensitivity(plan: Plan, data: CampaignData, metric: str) -> dict[str, Any]:
+    """How ``metric`` depends on each varied column, three ways; ranked by the first.
+
+    * ``tail_ks``: the Kolmogorov-Smirnov distance between the column's values in the worst
+      :data:`TAIL_FRACTION` of the cases and in the others, with ``tail_shift``, the tail's
+      mean minus the others' in standard deviations of the column. This is what "the worst
+      cases depend on" means, and it also sees an error that grows with the size of a
+      deviation whatever its sign (the worst cases then sit at both ends of the range),
+      which a correlation misses.
+    * ``spearman``: the rank correlation over every simulated case with a non-NaN metric
+      (an infinite value, a recovery that never came, ranks last): monotonic effects.
+    * ``coef``: the standardized coefficients of a least-squares fit of the metric on all
+      normalized columns at once (finite values), with its ``r2``.
     """
-    from scipy.stats import spearmanr
+    from scipy.stats import ks_2samp, spearmanr
 
     m = data.metrics[:, plan.metric_names.index(metric)]
     use = ~np.isnan(m) & (data.status != ERROR)
@@ -91,7 +102,22 @@ def sensitivity(plan: Plan, data: CampaignData, metric: str) -> dict[str, Any]:
         coef = [float(v) for v in sol[:-1]]
     ranking = [{"column": plan.columns[c], "label": plan.labels[c], "spearman": rho[i],
                 "coef": coef[i]} for i, c in enumerate(cols)]
-    ranking.sort(key=lambda r: (-abs(r["spearman"]), r["column"]))
+    n_use = int(use.sum())
+    n_tail = max(5, int(round(TAIL_FRACTION * n_use)))
+    if n_use >= 2 * n_tail:
+        Xu, mu = X[use], m[use]
+        worst = np.argsort(-mu, kind="stable")[:n_tail]  # -inf first: inf is the worst
+        tail = np.zeros(n_use, dtype=bool)
+        tail[worst] = True
+        out["tail"] = {"fraction": TAIL_FRACTION, "n": n_tail,
+                       "threshold": float(mu[worst[-1]])}
+        for i, r in enumerate(ranking):
+            x = Xu[:, i]
+            r["tail_ks"] = float(ks_2samp(x[tail], x[~tail]).statistic)
+            r["tail_shift"] = float((x[tail].mean() - x[~tail].mean()) / x.std())
+        ranking.sort(key=lambda r: (-r["tail_ks"], r["column"]))
+    else:
+        ranking.sort(key=lambda r: (-abs(r["spearman"]), r["column"]))
     out["ranking"] = ranking
     return out
 
@@ -296,11 +322,16 @@ def format_summary(summary: dict[str, Any], *, max_params: int = 17) -> str:
         lines.append("")
         r2 = ("" if sens["r2"] is None else
               f"; linear fit on {sens['n_fit']} finite values: R^2 = {sens['r2']:.2f}")
-        lines.append(f"  sensitivity of {metric} (Spearman rank correlation over "
+        tail = sens.get("tail")
+        head = (f"worst {tail['n']} cases (>= {_fmt(tail['threshold'])}) against the rest: "
+                "KS distance, mean shift; " if tail else "")
+        lines.append(f"  sensitivity of {metric} ({head}Spearman rank correlation over "
                      f"{sens['n']} cases{r2}):")
         for r in sens["ranking"][:10]:
+            ks = (f"KS {r['tail_ks']:.3f}  shift {r['tail_shift']:+.2f} sd   "
+                  if "tail_ks" in r else "")
             coef = "" if math.isnan(r["coef"]) else f"   standardized coef {r['coef']:+.3f}"
-            lines.append(f"    {r['label']:<24} rho {r['spearman']:+.3f}{coef}")
+            lines.append(f"    {r['label']:<20} {ks}rho {r['spearman']:+.3f}{coef}")
     for metric, oat in (s.get("one_at_a_time") or {}).items():
         if not oat or not oat["ranking"]:
             continue
@@ -382,10 +413,11 @@ def write_plots(out_dir: Path, plan: Plan, data: CampaignData, summary: dict[str
             ax.fill_between(mid, lo, hi, color="tab:blue", alpha=0.2, label="min..max")
             ax.plot(mid, p95, color="tab:blue", lw=1.0, label="95th percentile")
             ax.plot(mid, med, color="tab:blue", lw=1.0, ls="--", label="median")
-            for c in worst_cases:
+            for c, colour in zip(worst_cases, ("tab:red", "tab:orange", "tab:purple")):
                 r = row_of.get(c)
                 if r is not None:
-                    ax.plot(mid, data.traces[tr.name][r], lw=0.8, label=f"case {c}")
+                    ax.plot(mid, data.traces[tr.name][r], lw=0.8, color=colour,
+                            label=f"case {c} (worst by {worst_metric})")
             what = f"{tr.reduce} of {tr.signal}" + (f" - {tr.minus}" if tr.minus is not None
                                                      else "")
             ax.set_title(f"{tr.name}: {what} per {tr.width:g} s window, {int(sim.sum())} runs",
@@ -393,7 +425,7 @@ def write_plots(out_dir: Path, plan: Plan, data: CampaignData, summary: dict[str
             ax.set_xlabel("t [s]")
             if tr.reduce == "max_abs" and np.nanmax(hi) > 0:
                 ax.set_yscale("log")
-            ax.legend(fontsize=7, loc="upper right")
+            ax.legend(fontsize=7, loc="lower left")
             ax.grid(alpha=0.3)
         written.append(_save(fig, plots / "envelope.png"))
 
@@ -427,12 +459,21 @@ def write_plots(out_dir: Path, plan: Plan, data: CampaignData, summary: dict[str
         for k, v in enumerate(sens):
             ax = fig.add_subplot(1, len(sens), k + 1)
             rk = v["ranking"][:20][::-1]
-            ax.barh(range(len(rk)), [r["spearman"] for r in rk],
-                    color=["tab:red" if r["spearman"] > 0 else "tab:blue" for r in rk])
+            if "tail" in v:
+                # Bars: how differently the worst cases are spread (KS distance); colour:
+                # whether they sit high (red) or low (blue) in the parameter's range.
+                ax.barh(range(len(rk)), [r["tail_ks"] for r in rk],
+                        color=["tab:red" if r["tail_shift"] > 0 else "tab:blue" for r in rk])
+                ax.set_xlim(0, 1)
+                ax.set_xlabel(f"KS distance, worst {v['tail']['n']} runs vs the rest "
+                              "(red: worst runs high, blue: low)", fontsize=8)
+            else:
+                ax.barh(range(len(rk)), [r["spearman"] for r in rk],
+                        color=["tab:red" if r["spearman"] > 0 else "tab:blue" for r in rk])
+                ax.axvline(0, color="k", lw=0.5)
+                ax.set_xlim(-1, 1)
+                ax.set_xlabel("Spearman rank correlation")
             ax.set_yticks(range(len(rk)), [r["label"] for r in rk], fontsize=7)
-            ax.axvline(0, color="k", lw=0.5)
-            ax.set_xlim(-1, 1)
-            ax.set_xlabel("Spearman rank correlation")
             ax.set_title(f"{v['metric']} ({v['n']} runs)", fontsize=9)
         written.append(_save(fig, plots / "sensitivity.png"))
     return written

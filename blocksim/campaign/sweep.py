@@ -294,8 +294,8 @@ class _TermAsInterrupt:
 def sweep(campaign_file: str | os.PathLike, *, out: str | os.PathLike | None = None,
           workers: int | None = None, scheduler: str | None = None,
           chunk_size: int | None = None, limit: int | None = None, restart: bool = False,
-          progress: str = "auto", plots: bool = True, echo: Callable[[str], None] = print,
-          stream: TextIO | None = None) -> int:
+          progress: str = "auto", plots: bool = True, fast: bool | None = None,
+          echo: Callable[[str], None] = print, stream: TextIO | None = None) -> int:
     """Run (or resume) a campaign and report; returns the exit code.
 
     Args:
@@ -308,6 +308,11 @@ def sweep(campaign_file: str | os.PathLike, *, out: str | os.PathLike | None = N
         limit: only the first ``limit`` cases (the report says how many of how many).
         restart: discard the output folder's existing results (also another campaign's).
         progress: ``auto`` (a bar on a terminal), ``always`` or ``never``.
+        fast: ``True`` requires the compiled fast path, ``False`` the plain path, ``None``
+            the default (the fast path when numba is installed and every block compiles).
+            Passed to the workers as ``BLOCKSIM_FAST`` in their environment, which local
+            pools and an embedded ``LocalCluster`` inherit (a remote cluster's workers keep
+            their own).
 
     Exit codes: 0 every case ran and met every criterion; 1 some case failed a criterion or
     raised (the campaign still finished); 2 bad campaign file or arguments; 3 the workers or
@@ -327,10 +332,35 @@ def sweep(campaign_file: str | os.PathLike, *, out: str | os.PathLike | None = N
     store.lock()
     try:
         store.prepare(plan, restart=restart)
-        return _run(plan, store, workers=workers, scheduler=scheduler, limit=limit,
-                    progress=progress, plots=plots, echo=echo, stream=stream)
+        with _fast_env(fast):
+            return _run(plan, store, workers=workers, scheduler=scheduler, limit=limit,
+                        progress=progress, plots=plots, echo=echo, stream=stream)
     finally:
         store.unlock()
+
+
+class _fast_env:  # noqa: N801  (used like a function)
+    """``BLOCKSIM_FAST`` set for the duration of a sweep (``None``: left as it is).
+
+    The environment, not :func:`blocksim.simulate.fast_default`, because worker processes
+    inherit an environment but not the parent's context variables.
+    """
+
+    def __init__(self, fast: bool | None):
+        self.fast = fast
+
+    def __enter__(self) -> None:
+        self.old = os.environ.get("BLOCKSIM_FAST")
+        if self.fast is not None:
+            os.environ["BLOCKSIM_FAST"] = "1" if self.fast else "0"
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.fast is None:
+            return
+        if self.old is None:
+            os.environ.pop("BLOCKSIM_FAST", None)
+        else:
+            os.environ["BLOCKSIM_FAST"] = self.old
 
 
 def _run(plan: Plan, store: CampaignStore, *, workers: int | None, scheduler: str | None,

@@ -344,3 +344,43 @@ def test_progress_bar_shows_runs_per_second():
     bar.close()
     line = s.getvalue().rsplit("\r", 1)[-1]
     assert "6/10 runs" in line and "runs/s" in line and "errors 1" in line
+
+
+def test_sensitivity_sees_effects_of_either_sign():
+    from types import SimpleNamespace
+
+    from blocksim.campaign.report import sensitivity
+    from blocksim.campaign.store import CampaignData
+
+    rng = np.random.default_rng(5)
+    n = 400
+    P = rng.uniform(-1, 1, size=(n, 3))
+    # |x0| (a deviation hurting whatever its sign), x1 monotonic and weaker, x2 irrelevant
+    m = np.abs(P[:, 0]) + 0.1 * P[:, 1] + 0.01 * rng.standard_normal(n)
+    plan = SimpleNamespace(metric_names=["m"], columns=["a", "b", "c"], labels=["a", "b", "c"])
+    data = CampaignData(case=np.arange(n), set_index=np.zeros(n, dtype=np.int32),
+                        status=np.zeros(n, dtype=np.int8), params=P, metrics=m[:, None],
+                        criteria=np.zeros((n, 0), dtype=np.int8), wall=np.zeros(n), traces={})
+    s = sensitivity(plan, data, "m")
+    by = {r["column"]: r for r in s["ranking"]}
+    assert [r["column"] for r in s["ranking"]] == ["a", "b", "c"]
+    assert abs(by["a"]["spearman"]) < 0.1 < by["b"]["spearman"]  # the correlation misses a
+    assert by["a"]["tail_ks"] > 0.4 and by["c"]["tail_ks"] < 0.25
+    assert by["b"]["tail_shift"] > 0 and s["tail"]["n"] == 40
+
+
+def test_fast_choice_reaches_the_runs_and_is_restored(write_campaign, tmp_path, monkeypatch):
+    monkeypatch.delenv("BLOCKSIM_FAST", raising=False)
+    camp = write_campaign(BASIC)
+    seen: list[str | None] = []
+    from blocksim.campaign import execute
+
+    real = execute.run_chunk
+
+    def spy(spec, cases, on_case=None):
+        seen.append(os.environ.get("BLOCKSIM_FAST"))
+        return real(spec, cases, on_case)
+
+    monkeypatch.setattr("blocksim.campaign.sweep.run_chunk", spy)
+    code, _ = quiet_sweep(camp, tmp_path / "o", limit=5, fast=False, plots=False)
+    assert code == 0 and seen == ["0"] and "BLOCKSIM_FAST" not in os.environ
