@@ -191,6 +191,7 @@ def compile_function(args: Sequence[str], body: str, name: str = "expr", *,
     table = SCALAR_FUNCTIONS if scalar else FUNCTIONS
     env = {f"_f_{k}": v for k, v in table.items()}
     env["__builtins__"] = {}
+    env["inf"] = math.inf  # repr(math.inf) is the bare name 'inf' in the translated source
     src = f"def {name}({', '.join(args)}):\n    return {body}\n"
     exec(compile(src, f"<expression {name}>", "exec"), env)  # translated, whitelisted source
     return env[name]
