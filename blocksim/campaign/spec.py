@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import DiagramError, suggest
 from ..io.errors import DiagramFileError
-from ..io.load import _Ctx, _Lines
+from ..io.load import _Ctx, _Lines, read_toml_text
 from .execute import REDUCTIONS, Case, ChunkSpec, Criterion, MetricSpec, TraceSpec
 from .metrics import get_metric
 
@@ -231,19 +231,7 @@ class Campaign:
         """Read and check ``path`` (the diagram is not loaded yet)."""
         p = Path(path)
         source = source or os.fspath(path)
-        try:
-            raw = p.read_bytes()
-        except FileNotFoundError:
-            raise DiagramFileError(f"{source}: no such campaign file", file=source) from None
-        except OSError as e:
-            raise DiagramFileError(f"{source}: cannot read: {e.strerror or e}",
-                                   file=source) from None
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError as e:
-            line = raw[:e.start].count(b"\n") + 1
-            raise DiagramFileError(f"{source}: line {line}: not UTF-8 text ({e.reason})",
-                                   file=source, line=line) from None
+        text = read_toml_text(p, source, "campaign")
         return cls.parse(text, source=source, path=p)
 
     @classmethod

@@ -365,6 +365,30 @@ def parse_assignment(text: str) -> tuple[str, Any]:
         raise DiagramError(f"--set {text!r}: {e}") from None
 
 
+
+def read_toml_text(p: Path, source: str, kind: str) -> str:
+    """The UTF-8 text of a TOML file; a missing or unreadable file is a DiagramFileError.
+
+    ``kind`` names the file in messages ("diagram", "campaign"); a missing file gets the
+    nearest ``.toml`` name in its folder suggested.
+    """
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        near = ""
+        if p.parent.is_dir():
+            near = suggest(p.name, [q.name for q in p.parent.glob("*.toml")])
+        raise DiagramFileError(f"{source}: no such {kind} file{near}", file=source) from None
+    except OSError as e:
+        raise DiagramFileError(f"{source}: cannot read: {e.strerror or e}",
+                               file=source) from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise DiagramFileError(f"{source}: line {line}: not UTF-8 text ({e.reason})",
+                               file=source, line=line) from None
+
 # -- the file -------------------------------------------------------------------------------------
 class DiagramFile:
     """A parsed, checked diagram file: builds its diagram for any parameter set and overrides.
@@ -395,22 +419,7 @@ class DiagramFile:
         """
         p = Path(path)
         source = source or os.fspath(path)
-        try:
-            raw = p.read_bytes()
-        except FileNotFoundError:
-            near = ""
-            if p.parent.is_dir():
-                near = suggest(p.name, [q.name for q in p.parent.glob("*.toml")])
-            raise DiagramFileError(f"{source}: no such diagram file{near}", file=source) from None
-        except OSError as e:
-            raise DiagramFileError(f"{source}: cannot read: {e.strerror or e}",
-                                   file=source) from None
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError as e:
-            line = raw[:e.start].count(b"\n") + 1
-            raise DiagramFileError(f"{source}: line {line}: not UTF-8 text ({e.reason})",
-                                   file=source, line=line) from None
+        text = read_toml_text(p, source, "diagram")
         return cls.parse(text, source=source, base_dir=p.parent, path=p)
 
     @classmethod
