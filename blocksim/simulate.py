@@ -92,6 +92,8 @@ def choose_path(model: CompiledModel, fast: Any, solver: str) -> tuple[Any, dict
         plan = model.fast_plan()
         if solver in FIXED_STEP:
             plan.prepare_loop()
+        elif solver == "RK45":
+            plan.prepare_rk45()  # compiled RK45 loop: compile now, not inside the run's time
     except FastPathError as err:
         if mode is True:
             raise
@@ -146,12 +148,7 @@ def simulate(
         FastPathError: ``fast=True`` and the fast path cannot run this model.
     """
     model = system.build() if isinstance(system, Diagram) else system
-    if solver not in SOLVERS:
-        raise DiagramError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
-    if not t_end > t_start:
-        raise DiagramError(f"t_end ({t_end}) must be greater than t_start ({t_start})")
-    if solver in FIXED_STEP and not dt > 0:
-        raise DiagramError(f"dt must be positive, got {dt}")
+    check_settings(solver, t_start, t_end, dt)
     saved_p = model.P.copy()
     try:
         for k, v in (params or {}).items():
@@ -173,12 +170,20 @@ def simulate(
         model.refresh_params()
 
 
-def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rtol: float,
-         atol: float, max_step: float, log_dt: float | None, log: Iterable[str] | None,
-         X0: np.ndarray, extra_bps: list[float], progress: Progress | None, plan: Any = None,
-         fast_meta: dict[str, Any] | None = None) -> SimulationResult:
-    bps = sorted({b for b in [*model.breakpoints(), *extra_bps] if t0 < b < t1})
-    keep, signals = _log_layout(model, log)
+def check_settings(solver: str, t_start: float, t_end: float, dt: float) -> None:
+    """Refuse an unknown solver, an empty horizon or a non-positive fixed step."""
+    if solver not in SOLVERS:
+        raise DiagramError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
+    if not t_end > t_start:
+        raise DiagramError(f"t_end ({t_end}) must be greater than t_start ({t_start})")
+    if solver in FIXED_STEP and not dt > 0:
+        raise DiagramError(f"dt must be positive, got {dt}")
+
+
+def sampling(t0: float, t1: float, solver: str, dt: float,
+             log_dt: float | None) -> tuple[float, np.ndarray]:
+    """The log interval (default: about :data:`DEFAULT_SAMPLES` samples, a multiple of ``dt``
+    for fixed step) and the log times over ``[t0, t1]``."""
     span = t1 - t0
     if log_dt is None:
         log_dt = span / DEFAULT_SAMPLES
@@ -188,26 +193,50 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
         raise DiagramError(f"log_dt must be positive, got {log_dt}")
     n_log = int(math.floor(span / log_dt + 1e-9))
     t_log = np.append(t0 + log_dt * np.arange(n_log + 1), t1)
-    t_log = np.unique(np.minimum(t_log, t1))
-    meta: dict[str, Any] = {
+    return log_dt, np.unique(np.minimum(t_log, t1))
+
+
+def fixed_grid(t0: float, t1: float, dt: float, bps: Sequence[float],
+               t_log: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed-step grid (steps of ``dt`` plus breakpoints and log times) and the mask of
+    the steps whose start is logged."""
+    grid = time_grid(t0, t1, dt, [*bps, *t_log.tolist()])
+    # Each log time is a grid point up to round-off (time_grid merged it with its
+    # neighbour: 0.05*3 and 0.001*150 differ in the last bit), so mark the nearest
+    # grid point rather than testing exact membership, which dropped samples.
+    pos = np.clip(np.searchsorted(grid, t_log), 1, len(grid) - 1)
+    near = np.where(t_log - grid[pos - 1] <= grid[pos] - t_log, pos - 1, pos)
+    log_mask = np.zeros(len(grid) - 1, dtype=bool)
+    log_mask[near[near < len(grid) - 1]] = True
+    return grid, log_mask
+
+
+def base_meta(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rtol: float,
+              atol: float, bps: Sequence[float], log_dt: float,
+              fast_meta: dict[str, Any] | None) -> dict[str, Any]:
+    """The settings part of a result's ``meta`` (the outcome is added after the run)."""
+    return {
         "diagram": model.name, "source": model.source, "solver": solver, "t_start": t0,
-        "t_end": t1, "breakpoints": bps, "log_dt": log_dt,
+        "t_end": t1, "breakpoints": list(bps), "log_dt": log_dt,
         **({"dt": dt} if solver in FIXED_STEP else {"rtol": rtol, "atol": atol}),
         "fast_path": fast_meta or {"used": False, "reason": "disabled (fast=False)"},
     }
+
+
+def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rtol: float,
+         atol: float, max_step: float, log_dt: float | None, log: Iterable[str] | None,
+         X0: np.ndarray, extra_bps: list[float], progress: Progress | None, plan: Any = None,
+         fast_meta: dict[str, Any] | None = None) -> SimulationResult:
+    bps = sorted({b for b in [*model.breakpoints(), *extra_bps] if t0 < b < t1})
+    keep, signals = _log_layout(model, log)
+    log_dt, t_log = sampling(t0, t1, solver, dt, log_dt)
+    meta = base_meta(model, t0, t1, solver, dt, rtol, atol, bps, log_dt, fast_meta)
     wall0 = _time.perf_counter()
     traj = Trajectory()
     error: SimulationError | None = None
     try:
         if solver in FIXED_STEP:
-            grid = time_grid(t0, t1, dt, [*bps, *t_log.tolist()])
-            # Each log time is a grid point up to round-off (time_grid merged it with its
-            # neighbour: 0.05*3 and 0.001*150 differ in the last bit), so mark the nearest
-            # grid point rather than testing exact membership, which dropped samples.
-            pos = np.clip(np.searchsorted(grid, t_log), 1, len(grid) - 1)
-            near = np.where(t_log - grid[pos - 1] <= grid[pos] - t_log, pos - 1, pos)
-            log_mask = np.zeros(len(grid) - 1, dtype=bool)
-            log_mask[near[near < len(grid) - 1]] = True
+            grid, log_mask = fixed_grid(t0, t1, dt, bps, t_log)
             if plan is not None:
                 plan.integrate_fixed(X0, grid, log_mask, set(bps), solver, keep, progress, traj)
             else:
@@ -217,7 +246,11 @@ def _run(model: CompiledModel, t0: float, t1: float, solver: str, dt: float, rto
             edges = [t0, *bps, t1]
             pieces = list(zip(edges[:-1], edges[1:], strict=True))
             # traj is passed in so that a failure keeps the samples computed before it.
-            if plan is not None:
+            if plan is not None and solver == "RK45" and plan.rk45_applies(rtol, atol,
+                                                                           max_step):
+                plan.integrate_rk45(X0, pieces, t_log, rtol, atol, max_step, keep, progress,
+                                    traj)
+            elif plan is not None:
                 integrate_adaptive(plan.rhs_checked, plan.outputs, X0, pieces, t_log, solver,
                                    rtol, atol, max_step, keep, progress, traj,
                                    rhs_checks_finite=True)
