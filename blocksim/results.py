@@ -11,6 +11,15 @@ from typing import Any
 
 import numpy as np
 
+#: Results with fewer bytes of samples than this are saved compressed by default (where it
+#: costs at most about 0.1 s); larger ones are stored uncompressed (see
+#: :meth:`SimulationResult.save`).
+COMPRESS_BELOW = 4 << 20
+
+#: Rows formatted per write by :func:`write_csv`: large enough that the per-call overhead
+#: vanishes, small enough that the formatted text (about 1 kB a row) stays a few MB.
+CSV_CHUNK_ROWS = 2000
+
 
 class SimulationResult:
     """Logged samples of a run.
@@ -93,8 +102,16 @@ class SimulationResult:
                 f"{span}, {len(self._signals)} signals, {status}>")
 
     # -- files -----------------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write ``.npz`` atomically (a temporary file renamed into place)."""
+    def save(self, path: str | os.PathLike, *, compress: bool | None = None) -> Path:
+        """Write ``.npz`` atomically (a temporary file renamed into place).
+
+        ``compress``: deflate the arrays (``np.savez_compressed``), or store them as they are
+        (``np.savez``). The default compresses results under :data:`COMPRESS_BELOW` bytes and
+        stores larger ones uncompressed: simulation samples are noisy float64 that deflate
+        only by a factor of about 1.4, at about 30 MB/s — the main job's 38 MB results took
+        1.2 s each to compress and 0.03 s to store. Either kind is read by :meth:`load` (and
+        by ``np.load``).
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
@@ -104,9 +121,11 @@ class SimulationResult:
             "state_names": self.state_names,
             "meta": _jsonable(self.meta),
         }
+        if compress is None:
+            compress = self.t.nbytes + self.Y.nbytes + self.X.nbytes < COMPRESS_BELOW
+        writer = np.savez_compressed if compress else np.savez
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(fh, t=self.t, Y=self.Y, X=self.X,
-                                    layout=np.array(json.dumps(layout)))
+            writer(fh, t=self.t, Y=self.Y, X=self.X, layout=np.array(json.dumps(layout)))
         return path
 
     @classmethod
@@ -189,12 +208,24 @@ class atomic_path:  # noqa: N801  (used like a function: `with atomic_path(p) as
 
 
 def write_csv(path: str | os.PathLike, cols: Mapping[str, np.ndarray]) -> Path:
-    """Write equal-length columns to a CSV file atomically (``%.10g``)."""
+    """Write equal-length columns to a CSV file atomically (``%.10g``).
+
+    A header line of the names, then one line per sample. The text is the same, byte for
+    byte, as ``np.savetxt(..., delimiter=",", fmt="%.10g")`` writes, but formatted a block of
+    rows per ``%`` operation instead of one row per call: formatting the floats is the
+    cost that remains.
+    """
     path = Path(path)
     names = list(cols)
-    data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
-    with atomic_path(path) as tmp:
-        np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) if names \
+        else np.empty((0, 0))
+    row = ",".join(["%.10g"] * len(names)) + "\n"
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(",".join(names) + "\n")
+        for i in range(0, len(data), CSV_CHUNK_ROWS):
+            block = data[i:i + CSV_CHUNK_ROWS]
+            # tolist(): Python floats format faster than numpy scalars.
+            fh.write((row * len(block)) % tuple(block.ravel().tolist()))
     return path
 
 

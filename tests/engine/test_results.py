@@ -143,3 +143,61 @@ def test_plot_returns_an_axis(result):
         assert ax2 is ax and ax.get_lines()[-1].get_label() == "speed"
     finally:
         plt.close("all")
+
+
+def _members_compressed(path) -> set[bool]:
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        return {i.compress_type == zipfile.ZIP_DEFLATED for i in z.infolist()}
+
+
+def test_save_compresses_small_results_and_stores_large_ones(result, tmp_path, monkeypatch):
+    import blocksim.results as results_mod
+
+    small = result.save(tmp_path / "small.npz")
+    assert _members_compressed(small) == {True}
+    # Above the threshold the arrays are stored as they are; load reads both kinds.
+    monkeypatch.setattr(results_mod, "COMPRESS_BELOW", 0)
+    large = result.save(tmp_path / "large.npz")
+    assert _members_compressed(large) == {False}
+    forced = result.save(tmp_path / "forced.npz", compress=True)
+    assert _members_compressed(forced) == {True}
+    for p in (small, large, forced):
+        back = bs.SimulationResult.load(p)
+        np.testing.assert_array_equal(back.Y, result.Y)
+        assert back.meta == result.meta
+
+
+def test_load_reads_files_written_by_savez_compressed(result, tmp_path):
+    """Files written before the size-dependent choice (always ``np.savez_compressed``)."""
+    import json
+
+    layout = {"signals": {k: [v[0].tolist(), list(v[1]), v[2]]
+                          for k, v in result._signals.items()},
+              "states": result._states, "state_names": result.state_names,
+              "meta": json.loads(json.dumps(result.meta, default=str))}
+    old = tmp_path / "old.npz"
+    np.savez_compressed(old, t=result.t, Y=result.Y, X=result.X,
+                        layout=np.array(json.dumps(layout)))
+    back = bs.SimulationResult.load(old)
+    np.testing.assert_array_equal(back["m.y"], result["m.y"])
+
+
+def test_write_csv_matches_savetxt_byte_for_byte(tmp_path, monkeypatch):
+    import blocksim.results as results_mod
+
+    # Several blocks of rows, and a last partial one.
+    monkeypatch.setattr(results_mod, "CSV_CHUNK_ROWS", 7)
+    rng = np.random.default_rng(1)
+    data = rng.standard_normal((50, 4)) * 10.0 ** rng.integers(-300, 300, (50, 4))
+    data[3, 1], data[4, 2], data[5, 0], data[6, 3] = np.nan, np.inf, -np.inf, -0.0
+    cols = {"t": data[:, 0], "a": data[:, 1], "b[0]": data[:, 2], "b[1]": data[:, 3]}
+    path = results_mod.write_csv(tmp_path / "x.csv", cols)
+    ref = tmp_path / "ref.csv"
+    np.savetxt(ref, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
+    assert path.read_bytes() == ref.read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ref.csv", "x.csv"]  # no temp file
+    # No rows: the header alone.
+    empty = results_mod.write_csv(tmp_path / "e.csv", {"t": np.empty(0), "y": np.empty(0)})
+    assert empty.read_text() == "t,y\n"
