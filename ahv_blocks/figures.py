@@ -40,53 +40,97 @@ for _k, _lvl in enumerate(LEVELS):
 _EST_OF = {"v2": "zhat_v2", "h2": "zhat_h2"}
 
 
+#: Figure width and height per row of axes [in], and resolution of the PNGs [dpi].
+WIDTH_IN, ROW_IN, DPI = 7.5, 2.6, 110
+#: Time bins of :func:`decimate`: two per pixel column of the whole figure, so that a bin is
+#: narrower than a pixel of the (narrower) axes.
+BINS = 2 * round(WIDTH_IN * DPI)
+
+
+def decimate(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
+    """The points of ``(t, y)`` that matter at ``bins`` time bins: each bin's first, last,
+    minimum and maximum, in time order.
+
+    A figure cannot show more than a few values per pixel column; drawing the main job's
+    30 001 points per line on 700 pixels only costs time (Agg stroking, and "best" legend
+    placement tests every vertex against every candidate box). Within a bin narrower than a
+    pixel the kept points span the same values, and each bin's first and last points keep the
+    joins between bins, so the drawn line covers the same pixels; on Figs. 3-19 it differs
+    from the full line by antialiasing shades only, and the legends land in the same places.
+    Lines with non-finite values (gaps), unsorted times or too few points are returned as
+    they are.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = len(t)
+    if n <= 4 * bins or not (np.isfinite(y).all() and np.isfinite(t).all()):
+        return t, y
+    span = t[-1] - t[0]
+    if not span > 0 or np.any(np.diff(t) < 0):
+        return t, y
+    b = np.minimum(((t - t[0]) * (bins / span)).astype(np.intp), bins - 1)
+    starts = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])  # bins are contiguous: t is sorted
+    counts = np.diff(np.r_[starts, n])
+    keep = [starts, starts + counts - 1]
+    for extreme in (np.minimum, np.maximum):
+        # The first sample of each bin equal to the bin's extreme (no sort: O(n)).
+        hit = np.flatnonzero(y == np.repeat(extreme.reduceat(y, starts), counts))
+        keep.append(hit[np.r_[True, b[hit[1:]] != b[hit[:-1]]]])
+    keep = np.unique(np.concatenate(keep))
+    return t[keep], y[keep]
+
+
 def plot_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path,
                  numbers: list[int] | None = None) -> list[Path]:
     """Write PNGs of Figures 3-19 for ``runs`` (label -> columns); returns the paths."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    # The Agg canvas directly, not pyplot: no global backend switch, no figure manager to
+    # close, and the same output whatever backend an interactive session has selected.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+
     for num in numbers or sorted(FIGURES):
         stem, title, series, kind = FIGURES[num]
         nrows = 2 if kind in ("ndo", "est") else len(series) if kind == "plain" else 2
-        fig, axes = plt.subplots(nrows, 1, figsize=(7.5, 2.6 * nrows), sharex=True,
-                                 squeeze=False)
-        axes = axes[:, 0]
+        fig = Figure(figsize=(WIDTH_IN, ROW_IN * nrows))
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(nrows, 1, sharex=True, squeeze=False)[:, 0]
         for ci, (label, cols) in enumerate(runs.items()):
             c = colors[ci % len(colors)]
-            t = cols["t"]
+
+            def xy(y: str | np.ndarray, _c=cols) -> tuple[np.ndarray, np.ndarray]:
+                return decimate(_c["t"], _c[y] if isinstance(y, str) else y)
+
             if kind == "ref":
                 col, name, unit = series[0]
-                axes[0].plot(t, cols[col], color=c, label=f"{name} ({label})")
+                axes[0].plot(*xy(col), color=c, label=f"{name} ({label})")
                 if ci == 0:
-                    axes[0].plot(t, cols[f"{col}_ref"], "k--", lw=1, label=f"{name}_ref")
+                    axes[0].plot(*xy(f"{col}_ref"), "k--", lw=1, label=f"{name}_ref")
                 axes[0].set_ylabel(f"{name} [{unit}]")
-                axes[1].plot(t, cols[col] - cols[f"{col}_ref"], color=c, label=label)
+                axes[1].plot(*xy(cols[col] - cols[f"{col}_ref"]), color=c, label=label)
                 axes[1].set_ylabel(f"{name} - {name}_ref [{unit}]")
             elif kind == "plain":
                 for ax, (col, name, unit) in zip(axes, series, strict=True):
-                    ax.plot(t, cols[col], color=c, label=f"{name} ({label})")
+                    ax.plot(*xy(col), color=c, label=f"{name} ({label})")
                     ax.set_ylabel(f"{name} [{unit}]")
             elif kind == "est":
                 col, name, unit = series[0]
-                axes[0].plot(t, cols[col], color=c, label=f"{name} ({label})")
-                axes[0].plot(t, cols[_EST_OF[col]], color=c, ls=":", label=f"est-{name}")
+                axes[0].plot(*xy(col), color=c, label=f"{name} ({label})")
+                axes[0].plot(*xy(_EST_OF[col]), color=c, ls=":", label=f"est-{name}")
                 axes[0].set_ylabel(f"{name} [{unit}]")
-                axes[1].plot(t, cols[_EST_OF[col]] - cols[col], color=c, label=label)
+                axes[1].plot(*xy(cols[_EST_OF[col]] - cols[col]), color=c, label=label)
                 axes[1].set_ylabel(f"err-{name} [{unit}]")
             else:  # ndo
                 lvl = series[0][0]
-                axes[0].plot(t, cols[f"dtrue_{lvl}"], color=c, lw=1.2,
+                axes[0].plot(*xy(f"dtrue_{lvl}"), color=c, lw=1.2,
                              label=f"d_{lvl}_ref ({label})")
-                axes[0].plot(t, cols[f"dhat_{lvl}"], color=c, ls="--", lw=1,
+                axes[0].plot(*xy(f"dhat_{lvl}"), color=c, ls="--", lw=1,
                              label=f"est-d_{lvl}")
                 axes[0].set_ylabel(f"d_{lvl}")
-                axes[1].plot(t, cols[f"dhat_{lvl}"] - cols[f"dtrue_{lvl}"], color=c,
+                axes[1].plot(*xy(cols[f"dhat_{lvl}"] - cols[f"dtrue_{lvl}"]), color=c,
                              label=label)
                 axes[1].set_ylabel(f"err-d_{lvl}")
         for ax in axes:
@@ -97,8 +141,7 @@ def plot_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path,
         fig.tight_layout()
         path = out_dir / f"{stem}.png"
         tmp = path.with_name(f".{path.name}.tmp.png")
-        fig.savefig(tmp, dpi=110)
-        plt.close(fig)
+        fig.savefig(tmp, dpi=DPI)
         tmp.replace(path)
         paths.append(path)
     return paths
