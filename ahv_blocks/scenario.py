@@ -30,6 +30,12 @@ from .metrics import check_criteria, scenario_metrics
 #: Virtual laws and their tracking-differentiator derivatives, by level.
 VIRTUAL = ("v1", "v2", "h1", "h2", "h3")
 
+#: Wall times [s] of the last :func:`run_scenario` call, by phase ("simulations", "metrics",
+#: "npz", "csv", "figures", "summary"), summed over the Lambda runs. Kept out of
+#: ``summary.json`` (whose content does not depend on how fast the machine is, apart from
+#: the runs' own wall times); ``bench/run_all.py`` part (d) reads it.
+PHASES: dict[str, float] = {}
+
 
 def columns(r: bs.SimulationResult) -> dict[str, np.ndarray]:
     """The named columns of ``signals.csv`` from a Figure 1 run."""
@@ -87,6 +93,15 @@ def run_scenario(
                                "solver": solver, "runs": {}}
     wall0 = time.perf_counter()
     status = 0
+    PHASES.clear()
+    phases = dict.fromkeys(("simulations", "metrics", "npz", "csv", "figures", "summary"), 0.0)
+    clock = [time.perf_counter()]
+
+    def lap(phase: str) -> None:
+        now = time.perf_counter()
+        phases[phase] += now - clock[0]
+        clock[0] = now
+
     for lam in lambdas:
         label = f"Lambda={lam:g}%"
         run_dir = out_dir / f"lambda_{lam:g}"
@@ -95,30 +110,39 @@ def run_scenario(
         try:
             r = bs.simulate(model, t_end, params=run_params, progress=cb, **solver)
         except bs.SimulationError as err:
+            lap("simulations")
             status = 1
             if err.result is not None:
                 err.result.save(run_dir / "result.npz")
+            lap("npz")
             summary["runs"][label] = {"status": "failed", "error": str(err)}
             echo(f"{label}: FAILED: {err}")
             continue
+        lap("simulations")
         cols = columns(r)
         runs[label] = cols
-        r.save(run_dir / "result.npz")
-        write_csv(run_dir / "signals.csv", cols)
         m = scenario_metrics(cols, t_switch=t_switch)
         m["wall_time"] = r.meta["wall_time"]
         m["n_rhs"] = r.meta["n_rhs"]
         m["criteria"] = check_criteria(m, cols, V_final=V_final, h_final=h_final,
                                        t_switch=t_switch)
         summary["runs"][label] = {"status": "ok", **m}
+        lap("metrics")
+        r.save(run_dir / "result.npz")
+        lap("npz")
+        write_csv(run_dir / "signals.csv", cols)
+        lap("csv")
     summary["wall_time_total"] = time.perf_counter() - wall0
     if figures and runs:
-        summary["figures"] = [p.name for p in
-                              __import__("ahv_blocks.figures", fromlist=["plot_figures"])
-                              .plot_figures(runs, out_dir / "figures")]
+        from .figures import plot_figures
+
+        summary["figures"] = [p.name for p in plot_figures(runs, out_dir / "figures")]
+        lap("figures")
     with atomic_path(out_dir / "summary.json") as tmp:
         Path(tmp).write_text(json.dumps(_clean(summary), indent=2))
     echo(format_table(summary))
+    lap("summary")
+    PHASES.update(phases)
     return {"status": status, **summary}
 
 
