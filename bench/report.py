@@ -245,13 +245,50 @@ def _scaling(d: dict[str, Any]) -> list[str]:
 
 
 # -- part (d) -------------------------------------------------------------------------------------
+#: Rows of the main-job phase table: key in ``median_s`` -> what it covers.
+_PHASE_ROWS = {
+    "startup": "start-up: interpreter, imports, reading the file, building the model, loading "
+               "the compiled plan",
+    "simulations": "the simulations",
+    "metrics": "signal columns and metrics",
+    "npz": "`result.npz` (3 files)",
+    "csv": "`signals.csv` (3 files)",
+    "figures": "Figs. 3-19 (17 PNGs)",
+    "summary": "`summary.json` and the printed table",
+}
+
+
+def _main_job(j: dict[str, Any] | None) -> list[str]:
+    """The whole main-job command by phase (absent in results written before it existed)."""
+    if not j:
+        return []
+    if j.get("status") == "failed":
+        return ["The main-job command failed:", "", "```", j.get("error", "").strip(), "```", ""]
+    med, runs = j["median_s"], j["runs"]
+    tot = med["total"] or 1.0
+    horizon = "the file's 300 s" if j.get("t_end") is None else f"0..{j['t_end']:g} s"
+    out = [f"The whole command `{j['command']}` ({horizon}, warm cache, a fresh interpreter "
+           f"each time), {'medians of ' + str(len(runs)) + ' runs' if len(runs) > 1 else '1 run'}: "
+           f"{_s(med['total'])} s (runs: {', '.join(_s(r['total']) for r in runs)} s).", "",
+           "| phase | wall time | share |", "|---|---|---|"]
+    for key, what in _PHASE_ROWS.items():
+        if key in med:
+            out.append(f"| {what} | {_s(med[key])} s | {100 * med[key] / tot:.0f} % |")
+    sizes = j.get("bytes_by_type") or {}
+    if sizes:
+        out += ["", "Files written: " + ", ".join(
+            f"{k} {v / 1e6:.1f} MB" for k, v in sorted(sizes.items())) + "."]
+    return out + [""]
+
+
 def _profile(d: dict[str, Any]) -> list[str]:
     tot = d["profiled_total_s"] or 1.0
-    out = [f"cProfile of one main-job run (Lambda = {d['lambda']:g} %, plain path, file "
-           f"settings) over 0..{d['t_end']:g} s: {d['n_rhs']} RHS evaluations, "
-           f"{_s(d['wall_s_profiled'])} s under the profiler (which slows Python calls, so the "
-           "shares matter here, not the seconds).", "",
-           "| source file | own time | share |", "|---|---|---|"]
+    out = _main_job(d.get("main_job"))
+    out += [f"cProfile of one main-job run (Lambda = {d['lambda']:g} %, plain path, file "
+            f"settings) over 0..{d['t_end']:g} s: {d['n_rhs']} RHS evaluations, "
+            f"{_s(d['wall_s_profiled'])} s under the profiler (which slows Python calls, so the "
+            "shares matter here, not the seconds).", "",
+            "| source file | own time | share |", "|---|---|---|"]
     for f in d["files"][:10]:
         out.append(f"| `{f['file']}` | {f['tottime_s']:.2f} s | "
                    f"{100 * f['tottime_s'] / tot:.1f} % |")
