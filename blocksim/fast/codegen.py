@@ -1,4 +1,4 @@
-"""Source of the compiled module: one right-hand side, the logging outputs, the RK4/Euler loop.
+"""Source of the compiled module: one right-hand side, the logging outputs, the RK4/Euler and RK45 loops.
 
 The plan is the plain path's (:class:`blocksim.compile.CompiledModel`: the same schedule, the
 same gather indices, the same kernels), written for numba instead of CPython:
@@ -26,8 +26,11 @@ from typing import Any
 
 import numpy as np
 
+from .rk45 import rk45_source
+
 #: Bumped when the generated code changes meaning (part of the cache key).
-CODEGEN_VERSION = 1
+#: 2: the compiled RK45 loop (blocksim.fast.rk45) is part of every module.
+CODEGEN_VERSION = 2
 
 # Explicit signatures: compiled (or loaded from the cache) when the module is imported, with
 # exactly these types, so no call during a run compiles anything.
@@ -272,6 +275,7 @@ def generate(model: Any) -> Generated:
         "",
         "import math",
         "",
+        "import numpy as np",
         "from numba import njit",
         "",
         f"NY = {ny}",
@@ -299,7 +303,8 @@ def generate(model: Any) -> Generated:
     for k, chunk in enumerate(per_call):
         emit(chunk, calls[k].leaf)
     src.append("    return")
-    source = "\n".join(src) + "\n" + _LOOP.replace("{SIG_RHS_FINITE}", SIG_RHS_FINITE)
+    source = ("\n".join(src) + "\n" + _LOOP.replace("{SIG_RHS_FINITE}", SIG_RHS_FINITE)
+              + rk45_source())
     return Generated(source, kernels, n_work, line_leaf)
 
 

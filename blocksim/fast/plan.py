@@ -15,6 +15,9 @@ from . import cache
 from .codegen import SIG_INTEGRATE, Generated, generate
 from .convert import Converter
 from .intrinsics import view
+from .rk45 import SIG_RK45
+from .rk45 import applies as _rk45_applies
+from .rk45 import integrate_rk45 as _integrate_rk45
 
 #: Steps per call of the compiled loop: between calls, Python reports progress and sees
 #: Ctrl-C. A few milliseconds of work for small diagrams; the call itself costs microseconds.
@@ -169,6 +172,7 @@ class FastPlan:
         self.W = np.zeros(gen.n_work)
         self.Y = self.W[:model.n_outputs]
         self._loop_ready = False
+        self._rk45_ready = False
 
     # -- the calls integrate_adaptive and analysis make -------------------------------------
     def rhs_into(self, t: float, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
@@ -216,6 +220,53 @@ class FastPlan:
         self.info["loop_cache"] = ("hit" if sum(self._mod.integrate.stats.cache_hits.values())
                                    else "miss")
         return dt
+
+    # -- the compiled RK45 loop -----------------------------------------------------------------
+    def prepare_rk45(self) -> float:
+        """Compile (or load) the compiled RK45 loop now; returns the seconds it took.
+
+        Raises:
+            FastPathError: numba cannot compile it (the caller falls back or reports).
+        """
+        if self._rk45_ready:
+            return 0.0
+        t0 = _time.perf_counter()
+        try:
+            self._mod.rk45.compile(SIG_RK45)
+        except Exception as exc:  # the loop is the same code for every diagram: unexpected
+            raise FastPathError(f"{self.model.name}: numba cannot compile the RK45 loop: "
+                                f"{_first_line(exc)}") from exc
+        self._rk45_ready = True
+        dt = _time.perf_counter() - t0
+        self.info["loop_compile_s"] = dt
+        self.info["loop_cache"] = ("hit" if sum(self._mod.rk45.stats.cache_hits.values())
+                                   else "miss")
+        return dt
+
+    def rk45_applies(self, rtol: float, atol: float, max_step: float) -> bool:
+        """Whether :meth:`integrate_rk45` reproduces scipy's RK45 for these settings (it does
+        except for corner cases scipy warns about or rejects: no states, ``rtol`` below
+        ``100 eps``, a non-positive ``max_step``); otherwise use scipy on :meth:`rhs_checked`.
+        """
+        return _rk45_applies(self.model.n_states, rtol, atol, max_step)
+
+    def integrate_rk45(
+        self,
+        x0: np.ndarray,
+        pieces: list[tuple[float, float]],
+        t_log: np.ndarray,
+        rtol: float,
+        atol: float,
+        max_step: float,
+        keep: np.ndarray | None,
+        progress: Progress | None = None,
+        traj: Trajectory | None = None,
+    ) -> Trajectory:
+        """:func:`blocksim.solvers.integrate_adaptive` (``method="RK45"``) on the compiled
+        loop: scipy's RK45 step for step, the same logging, counts and exceptions; see
+        :mod:`blocksim.fast.rk45`."""
+        return _integrate_rk45(self, x0, pieces, t_log, rtol, atol, max_step, keep, progress,
+                               traj)
 
     def integrate_fixed(
         self,

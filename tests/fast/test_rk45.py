@@ -1,0 +1,141 @@
+"""The compiled RK45 loop is scipy's RK45: same steps, same evaluations, same numbers.
+
+Each comparison runs scipy's solver (``integrate_adaptive``) and the compiled loop on the same
+compiled right-hand side. The loop does scipy's arithmetic with the same BLAS products, so the
+numbers agree bit for bit here; the tolerance is the suite's 1e-12 of each signal's scale.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+import blocksim as bs  # noqa: E402
+from blocksim.fast import rk45  # noqa: E402
+from blocksim.io import DiagramFile  # noqa: E402
+from blocksim.library import Expression, Integrator  # noqa: E402
+from blocksim.solvers import Trajectory, integrate_adaptive  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+TDNDO = ROOT / "diagrams" / "bench" / "td_ndo_loop.toml"
+FIG1 = ROOT / "diagrams" / "fig1_ahv_dsc_ndo.toml"
+RTOL = 1e-12
+
+
+def both(model: bs.CompiledModel, t_end: float, rtol: float, atol: float, log_dt: float,
+         breakpoints: tuple[float, ...] = (), max_step: float = math.inf,
+         params: dict | None = None) -> tuple[Trajectory, Trajectory]:
+    """(compiled loop, scipy's RK45) from the model's initial state on its fast plan."""
+    plan = model.fast_plan()
+    saved = model.P.copy()
+    try:
+        for k, v in (params or {}).items():
+            model.set_param(k, v)
+        model.refresh_params()
+        x0 = model.initial_state()
+        bps = sorted({b for b in (*model.breakpoints(), *breakpoints) if 0.0 < b < t_end})
+        edges = [0.0, *bps, t_end]
+        pieces = list(zip(edges[:-1], edges[1:], strict=True))
+        t_log = np.unique(np.append(log_dt * np.arange(int(t_end / log_dt + 1e-9) + 1), t_end))
+        fast = plan.integrate_rk45(x0, pieces, t_log, rtol, atol, max_step, None)
+        ref = integrate_adaptive(plan.rhs_checked, plan.outputs, x0, pieces, t_log, "RK45",
+                                 rtol, atol, max_step, None, rhs_checks_finite=True)
+    finally:
+        model.P[:] = saved
+        model.refresh_params()
+    return fast, ref
+
+
+def assert_same(fast: Trajectory, ref: Trajectory) -> None:
+    assert (fast.n_steps, fast.n_rhs) == (ref.n_steps, ref.n_rhs)
+    np.testing.assert_array_equal(fast.t, ref.t)
+    for a, b in ((np.array(fast.X), np.array(ref.X)), (np.array(fast.Y), np.array(ref.Y))):
+        scale = np.maximum(np.max(np.abs(b), axis=0), 1e-300)
+        np.testing.assert_allclose(a / scale, b / scale, rtol=0, atol=RTOL)
+
+
+@pytest.fixture(scope="module")
+def tdndo():
+    return DiagramFile.read(TDNDO).build()
+
+
+@pytest.fixture(scope="module")
+def fig1():
+    from ahv_blocks.registry import register
+
+    register()
+    return DiagramFile.read(FIG1)
+
+
+def test_the_tableau_is_scipys(tdndo):
+    from scipy.integrate import RK45
+
+    mod = tdndo.fast_plan()._mod
+    for name in "ACBEP":
+        np.testing.assert_array_equal(getattr(mod, f"_RK45_{name}"), getattr(RK45, name))
+
+
+def test_td_ndo_loop_step_for_step(tdndo):
+    assert_same(*both(tdndo, 30.0, 1e-6, 1e-8, 0.01))
+
+
+def test_breakpoints_max_step_and_a_coarse_tolerance(tdndo):
+    # Pieces end at off-grid breakpoints (clipped last steps, clamped times), a max_step
+    # caps the steps, and at rtol 1e-3 steps are rejected now and then.
+    fast, ref = both(tdndo, 10.0, 1e-3, 1e-6, 0.05, breakpoints=(1.2345, 6.0), max_step=0.3)
+    assert_same(fast, ref)
+    fast, ref = both(tdndo, 10.0, 1e-3, 1e-6, 0.05)
+    assert_same(fast, ref)
+
+
+def test_ahv_loop_across_an_early_switch_on(fig1):
+    model = fig1.build(overrides={"t_on": 2.0})
+    fast, ref = both(model, 4.0, 1e-7, 1e-9, 0.01, params={"unc.Lambda": 15.0})
+    assert fast.n_steps > 300
+    assert_same(fast, ref)
+
+
+def test_simulate_uses_it_and_reports_progress(tdndo, monkeypatch):
+    # Small chunks: the loop returns to Python often; the result does not change.
+    kw = {"solver": "RK45", "rtol": 1e-6, "atol": 1e-8, "log_dt": 0.1}
+    whole = bs.simulate(tdndo, 20.0, fast=True, **kw)
+    monkeypatch.setattr(rk45, "RK45_CHUNK_STEPS", 3)
+    clock = iter(range(0, 10**9)).__next__  # a second per reading: progress after each chunk
+    monkeypatch.setattr(rk45, "_time", SimpleNamespace(perf_counter=clock))
+    seen: list[float] = []
+    chunked = bs.simulate(tdndo, 20.0, fast=True, progress=seen.append, **kw)
+    np.testing.assert_array_equal(chunked.X, whole.X)
+    assert chunked.meta["n_steps"] == whole.meta["n_steps"]
+    assert len(seen) > 10 and seen == sorted(seen) and seen[-1] == 20.0
+
+
+def test_a_step_too_small_fails_as_scipy_does():
+    # x' = x^2, x(0) = 1 blows up at t = 1: the steps shrink to nothing.
+    d = bs.Diagram("blowup")
+    d.add("i", Integrator(x0=1.0))
+    d.add("e", Expression("u * u", inputs={"u": 1}))
+    d.connect_all(["i.y -> e.u", "e.y -> i.u"])
+    model = d.build()
+    errs = []
+    for fast in (True, False):
+        with pytest.raises(bs.SimulationError) as info:
+            bs.simulate(model, 2.0, solver="RK45", log_dt=0.01, fast=fast)
+        errs.append(info.value)
+    assert "Required step size is less than spacing between numbers" in str(errs[0])
+    assert str(errs[0]) == str(errs[1])
+    a, b = errs[0].result, errs[1].result
+    assert (a.meta["n_rhs"], a.meta["n_steps"]) == (b.meta["n_rhs"], b.meta["n_steps"])
+    np.testing.assert_array_equal(a.X, b.X)
+
+
+def test_settings_scipy_treats_specially_keep_scipy(tdndo):
+    plan = tdndo.fast_plan()
+    assert plan.rk45_applies(1e-6, 1e-8, math.inf)
+    assert not plan.rk45_applies(1e-16, 1e-8, math.inf)  # scipy warns and raises rtol
+    assert not plan.rk45_applies(1e-6, 1e-8, 0.0)  # scipy rejects it
