@@ -239,3 +239,7 @@ class TrimInput(Block):
     @staticmethod
     def outputs(t, x, u, p):
         return p
+
+
+# The blocks' batch forms (blocksim.batch) are registered with the blocks themselves.
+from . import batch_forms as _batch_forms  # noqa: E402,F401
