@@ -2,10 +2,10 @@
 
 This is the only place where cases are simulated. Everything else (case generation, the
 process pool or Dask cluster, chunk files, the report) deals in :class:`Case` and
-:class:`CaseResult` and never calls the engine, so a batched engine (N variants per step) slots
-in by replacing the body of :func:`run_chunk`: build the model once, run all the chunk's cases
-as one batch, and turn each variant's slice of the batched result into a
-:class:`CaseResult` with :func:`evaluate_case` — nothing outside this module changes.
+:class:`CaseResult` and never calls the engine: :func:`run_chunk` builds a model once per
+distinct set of diagram values, runs the chunk's cases as batches
+(:func:`blocksim.batch.simulate_batch`) and turns each variant's result into a
+:class:`CaseResult` with :func:`evaluate_case`.
 
 The types here travel to worker processes (pickled by ``concurrent.futures`` or Dask), so they
 hold plain data: the diagram file's text rather than an open file, metric functions by name.
@@ -223,50 +223,109 @@ class CaseResult:
 
 
 # -- running --------------------------------------------------------------------------------------
-#: Compiled models a chunk keeps for cases that change [parameters] values of the diagram.
-_MODELS_PER_CHUNK = 4
+#: Memory a batch's logged samples may take (all variants of a batch are held at once).
+BATCH_LOG_BYTES = 1_500_000_000
+
+
+def batch_limit(spec: ChunkSpec, model: CompiledModel) -> int:
+    """How many cases may run as one batch: as many as fit :data:`BATCH_LOG_BYTES`.
+
+    A variant's log holds every output and state at every sample (the metrics may read any
+    signal); the integrator, the stacked arrays and the per-variant results hold about three
+    copies of it.
+    """
+    log_dt = spec.solver.get("log_dt")
+    span = spec.t_end - float(spec.solver.get("t_start", 0.0))
+    samples = (span / log_dt if log_dt else 10_000) + 2
+    per_variant = 3 * 8 * samples * (model.n_outputs + model.n_states)
+    return max(1, int(BATCH_LOG_BYTES // max(per_variant, 1.0)))
 
 
 def run_chunk(spec: ChunkSpec, cases: Sequence[Case],
               on_case: Callable[[CaseResult], None] | None = None) -> list[CaseResult]:
     """Simulate ``cases`` and evaluate them; one :class:`CaseResult` per case, in order.
 
-    Today the cases run one after the other on one compiled model (parameter and initial-state
-    changes go through ``simulate(params=..., x0=...)``, which needs no rebuild and restores
-    the model afterwards); cases that change ``[parameters]`` values of the diagram file get a
-    model of their own, built once per distinct set of values. A case that fails (simulation
-    error or any exception, also in a metric function) becomes an ``ERROR`` result; it never
-    stops the chunk. ``on_case`` is called after each case (progress reporting).
+    Cases that share a model (the same ``[parameters]`` values of the diagram file) run as
+    batches (:func:`blocksim.batch.simulate_batch`): on the compiled path one after another
+    through the one compiled plan, on the plain path as one batched integration, so a case
+    gets the numbers its single run gives (fixed step: to round-off; adaptive solvers on the
+    plain path share one step sequence per batch, which a chunk's cases fix). A case that
+    fails (simulation error or any exception, also in a metric function) becomes an
+    ``ERROR`` result; it never stops the chunk. ``on_case`` is called after each case.
     """
-    from ..simulate import simulate
-
-    models: dict[str, CompiledModel] = {}
-    out: list[CaseResult] = []
+    groups: dict[str, list[Case]] = {}
     for case in cases:
-        t0 = time.perf_counter()
-        result: SimulationResult | None = None
-        try:
-            key = repr(sorted(case.overrides.items()))
-            model = models.get(key)
-            if model is None:
-                if len(models) >= _MODELS_PER_CHUNK:
-                    # Cases varying [parameters] values may each need their own model: keep
-                    # only the newest few (a chunk's cases come in generation order).
-                    models.pop(next(iter(models)))
-                model = spec.build(case.overrides)
-                models[key] = model
-            result = simulate(model, spec.t_end, params=case.params, x0=case.x0 or None,
-                              **spec.solver)
-            cr = evaluate_case(spec, case, result, model, time.perf_counter() - t0)
-        except SimulationError as e:
-            cr = failed_case(spec, case, e, e.result, time.perf_counter() - t0)
-        except Exception as e:  # noqa: BLE001 - one bad case must not stop the campaign
-            cr = failed_case(spec, case, e, result, time.perf_counter() - t0)
-        cr.wall = time.perf_counter() - t0  # build (if any), simulation and metrics
-        out.append(cr)
+        groups.setdefault(repr(sorted(case.overrides.items())), []).append(case)
+    done: dict[int, CaseResult] = {}
+
+    def record(cr: CaseResult) -> None:
+        done[cr.index] = cr
         if on_case is not None:
             on_case(cr)
-    return out
+
+    for group in groups.values():
+        t0 = time.perf_counter()
+        try:
+            model = spec.build(group[0].overrides)
+        except Exception as e:  # noqa: BLE001 - the diagram refuses these values: each case
+            for case in group:
+                record(failed_case(spec, case, e, None, time.perf_counter() - t0))
+            continue
+        limit = batch_limit(spec, model)
+        for k in range(0, len(group), limit):
+            _run_batch(spec, model, group[k:k + limit], record)
+    return [done[c.index] for c in cases]
+
+
+def _run_batch(spec: ChunkSpec, model: CompiledModel, batch: Sequence[Case],
+               record: Callable[[CaseResult], None]) -> None:
+    """One batch of cases on ``model``; a batch that cannot even start runs case by case."""
+    from ..batch import simulate_batch
+
+    seen: set[int] = set()
+
+    def finished(j: int, result: SimulationResult | None, error: SimulationError | None
+                 ) -> None:
+        case = batch[j]
+        t0 = time.perf_counter()
+        ran = result if result is not None else getattr(error, "result", None)
+        sim_wall = ran.meta.get("wall_time", 0.0) if ran is not None else 0.0
+        if error is not None:
+            cr = failed_case(spec, case, error, error.result, 0.0)
+        else:
+            try:
+                cr = evaluate_case(spec, case, result, model, 0.0)
+            except Exception as e:  # noqa: BLE001 - one bad case must not stop the campaign
+                cr = failed_case(spec, case, e, result, 0.0)
+        cr.wall = sim_wall + time.perf_counter() - t0  # its share of the run, and metrics
+        seen.add(j)
+        record(cr)
+
+    try:
+        simulate_batch(model, spec.t_end, params=[c.params for c in batch],
+                       x0=[c.x0 for c in batch], on_variant=finished, **spec.solver)
+    except Exception:  # noqa: BLE001 - a value the batch refuses: find the case it belongs to
+        for j, case in enumerate(batch):
+            if j not in seen:
+                record(_run_one(spec, model, case))
+
+
+def _run_one(spec: ChunkSpec, model: CompiledModel, case: Case) -> CaseResult:
+    """One case as a single run (what a batch falls back to for a case it cannot take)."""
+    from ..simulate import simulate
+
+    t0 = time.perf_counter()
+    result: SimulationResult | None = None
+    try:
+        result = simulate(model, spec.t_end, params=case.params, x0=case.x0 or None,
+                          **spec.solver)
+        cr = evaluate_case(spec, case, result, model, 0.0)
+    except SimulationError as e:
+        cr = failed_case(spec, case, e, e.result, 0.0)
+    except Exception as e:  # noqa: BLE001 - one bad case must not stop the campaign
+        cr = failed_case(spec, case, e, result, 0.0)
+    cr.wall = time.perf_counter() - t0
+    return cr
 
 
 def evaluate_case(spec: ChunkSpec, case: Case, result: SimulationResult,
