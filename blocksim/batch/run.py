@@ -52,6 +52,10 @@ from ..solvers import (
 )
 from .plan import BatchPlan
 
+#: Plain-path batches smaller than this run one by one (see ``simulate_batch(min_batch=)``):
+#: on the Figure 1 loop a variant costs about as much on the single plan as 16 variants on
+#: the batched one (bench/RESULTS.md, part (e)).
+MIN_BATCH = 16
 #: ``on_variant(j, result, error)``: variant ``j`` is done (``error`` is None if it ran).
 OnVariant = Callable[[int, SimulationResult | None, SimulationError | None], None]
 ParamsSpec = Mapping[str, Any] | Sequence[Mapping[str, Any]] | None
@@ -253,6 +257,7 @@ def simulate_batch(
     progress: Progress | None = None,
     fast: Any = None,
     on_variant: OnVariant | None = None,
+    min_batch: int = MIN_BATCH,
 ) -> BatchResult:
     """Simulate N variants of ``system`` at once; the arguments are :func:`blocksim.simulate`'s.
 
@@ -267,6 +272,9 @@ def simulate_batch(
         progress: called now and then with the current time of the batch.
         on_variant: called with ``(j, result, error)`` as each variant is finished (on the
             compiled path one by one, on the batched plain path all at the end).
+        min_batch: on the plain path, fewer variants than this run one by one on the single
+            plain plan (same numbers; faster there, because numpy's cost per call exceeds
+            the work of a few variants). ``1`` always runs the batched plan.
 
     Returns:
         A :class:`BatchResult`; failed variants are recorded in it, not raised.
@@ -285,11 +293,12 @@ def simulate_batch(
         model.refresh_params()
     extra = list(breakpoints)
     wall0 = _time.perf_counter()
-    if plan is not None:
+    if plan is not None or size < min_batch:
         results, errors = _one_by_one(model, P, X0, t0, t1, solver, dt, rtol, atol, max_step,
                                       log_dt, log, extra, progress, plan, fast_meta,
                                       on_variant)
-        meta = {"path": "compiled", "batch": size, "fast_path": fast_meta}
+        meta = {"path": "compiled" if plan is not None else "plain, one by one (small batch)",
+                "batch": size, "fast_path": fast_meta}
     else:
         results, errors, meta = _batched(model, P, X0, t0, t1, solver, dt, rtol, atol,
                                          max_step, log_dt, log, extra, progress, fast_meta,

@@ -363,6 +363,34 @@ class _fast_env:  # noqa: N801  (used like a function)
             os.environ["BLOCKSIM_FAST"] = self.old
 
 
+def _warm_compile(spec: ChunkSpec, echo: Callable[[str], None]) -> None:
+    """Build the compiled plan here, once, before the workers start.
+
+    It lands in the disk cache, from which every local worker then loads it in a fraction of
+    a second; otherwise each worker would compile the same plan at the same time, at the start
+    of its first chunk. Nothing is said or done when the fast path is off or unavailable
+    (the workers then run the plain path, and report why as they would anyway).
+    """
+    import warnings
+
+    from ..errors import FastPathWarning
+    from ..simulate import choose_path, default_fast
+
+    if default_fast() is False:
+        return
+    t0 = time.perf_counter()
+    try:
+        model = spec.build()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FastPathWarning)
+            plan, meta = choose_path(model, None, spec.solver.get("solver", "rk4"))
+    except Exception:  # noqa: BLE001 - the workers meet and report the same problem
+        return
+    if plan is not None:
+        echo(f"compiled plan ready in {time.perf_counter() - t0:.1f} s (cache "
+             f"{meta.get('cache', '?')}); workers load it from the disk cache")
+
+
 def _run(plan: Plan, store: CampaignStore, *, workers: int | None, scheduler: str | None,
          limit: int | None, progress: str, plots: bool, echo: Callable[[str], None],
          stream: TextIO) -> int:
@@ -378,6 +406,7 @@ def _run(plan: Plan, store: CampaignStore, *, workers: int | None, scheduler: st
     timing: dict[str, Any] = {"runs_computed": 0}
     interrupted = lost = None
     if todo:
+        _warm_compile(plan.spec, echo)
         executor = make_executor(scheduler, workers, len(todo))
         echo(f"output {store.out}: {len(chunks) - len(todo)} of {len(chunks)} chunks done, "
              f"computing {len(todo)} ({n_todo} cases) on {executor.label}")

@@ -15,7 +15,8 @@ def test_ahv_batch_equals_single_runs(fig1_file):
     # every branch (the J_T^-1 d solve, the switch-on masks) runs within the short horizon.
     shared = {"unc.t_on": 0.5, "dist.t_on": 0.5, "unc.Lambda": 10.0}
     kw = {"solver": "rk4", "dt": 2e-3, "log_dt": 0.05}
-    br = simulate_batch(model, 1.5, params={"unc.offsets": offsets, **shared}, fast=False, **kw)
+    br = simulate_batch(model, 1.5, params={"unc.offsets": offsets, **shared}, fast=False,
+                        min_batch=1, **kw)
     assert br.meta["path"] == "plain-batched"
     assert br.meta["looped"] == []
     for blk in ("plant.outputs", "plant.derivatives", "lin.outputs", "decouple.outputs",

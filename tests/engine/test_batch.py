@@ -40,7 +40,7 @@ def test_fixed_step_batch_equals_single_runs(tdndo):
     G = np.array([5.0, 4.0, 6.5, 8.0])
     x1 = np.array([0.0, 0.1, -0.2, 0.3])
     br = simulate_batch(tdndo, 3.0, params={"td_acc.G": G}, x0={"y1": x1[:, None]},
-                        solver="rk4", dt=1e-3, fast=False)
+                        solver="rk4", dt=1e-3, fast=False, min_batch=1)
     assert br.meta["path"] == "plain-batched"
     assert br.meta["looped"] == []  # every kernel of this loop runs on rows
     assert br.ok.all() and len(br) == 4
@@ -51,8 +51,15 @@ def test_fixed_step_batch_equals_single_runs(tdndo):
         assert br[j].meta["batch"] == {"size": 4, "index": j, "path": "plain-batched"}
 
 
+def test_small_plain_batches_run_one_by_one_with_the_same_numbers(tdndo):
+    br = simulate_batch(tdndo, 1.0, n=2, solver="rk4", dt=1e-3, fast=False)
+    assert br.meta["path"] == "plain, one by one (small batch)"
+    single = bs.simulate(tdndo, 1.0, solver="rk4", dt=1e-3, fast=False)
+    assert np.array_equal(br[1].Y, single.Y)
+
+
 def test_batch_of_one_equals_single_run(tdndo):
-    br = simulate_batch(tdndo, 2.0, n=1, solver="rk4", dt=1e-3, fast=False)
+    br = simulate_batch(tdndo, 2.0, n=1, solver="rk4", dt=1e-3, fast=False, min_batch=1)
     single = bs.simulate(tdndo, 2.0, solver="rk4", dt=1e-3, fast=False)
     _assert_same(br[0], single, 1e-12)
 
@@ -60,7 +67,7 @@ def test_batch_of_one_equals_single_run(tdndo):
 def test_adaptive_batch_shares_steps_and_agrees_to_tolerance(tdndo):
     G = np.array([5.0, 7.0])
     br = simulate_batch(tdndo, 3.0, params={"td_acc.G": G}, solver="RK45", rtol=1e-9,
-                        atol=1e-11, fast=False)
+                        atol=1e-11, fast=False, min_batch=1)
     steps = {br[j].meta["n_steps"] for j in range(2)}
     assert len(steps) == 1  # one step sequence for the batch
     for j in range(2):
@@ -69,7 +76,7 @@ def test_adaptive_batch_shares_steps_and_agrees_to_tolerance(tdndo):
         assert _close(br[j].Y, single.Y, 0) < 1e-6
 
 
-# -- how kernels run on a batch ---------------------------------------------------------------------
+# -- how kernels run on a batch -------------------------------------------------------------------
 class Flip(bs.Block):
     """``y = u`` if ``p > 0`` else ``-u``: a Python branch on a parameter."""
 
@@ -99,10 +106,10 @@ def _flip_diagram() -> bs.Diagram:
 
 def test_branch_on_a_shared_parameter_runs_on_rows_and_on_a_varying_one_in_a_loop():
     model = _flip_diagram().build()
-    shared = simulate_batch(model, 1.0, n=3, dt=1e-2, fast=False)
+    shared = simulate_batch(model, 1.0, n=3, dt=1e-2, fast=False, min_batch=1)
     assert shared.meta["forms"]["f.outputs"] == "vectorized"
     varying = simulate_batch(model, 1.0, params={"f.sign": [1.0, -1.0, 2.0]}, dt=1e-2,
-                             fast=False)
+                             fast=False, min_batch=1)
     assert varying.meta["forms"]["f.outputs"] == "loop"
     assert varying.meta["looped"] == ["f"]
     for j, sign in enumerate([1.0, -1.0, 2.0]):
@@ -137,7 +144,7 @@ def test_a_batch_form_that_disagrees_with_its_kernel_is_not_used():
     d.connect("f.y -> k.u")
     d.connect("k.y -> x.u")
     model = d.build()
-    br = simulate_batch(model, 1.0, n=2, dt=1e-2, fast=False)
+    br = simulate_batch(model, 1.0, n=2, dt=1e-2, fast=False, min_batch=1)
     assert br.meta["forms"]["f.outputs"] == "vectorized"  # the kernel itself, not the form
     single = bs.simulate(model, 1.0, dt=1e-2, fast=False)
     _assert_same(br[1], single, 1e-14)
@@ -163,7 +170,7 @@ def test_a_failing_variant_is_recorded_and_the_others_run_to_the_end():
     d.connect("s.y -> x.u")
     model = d.build()
     c = [5.0, 0.5, 3.0]
-    br = simulate_batch(model, 1.0, params={"s.c": c}, dt=1e-2, fast=False)
+    br = simulate_batch(model, 1.0, params={"s.c": c}, dt=1e-2, fast=False, min_batch=1)
     assert list(br.ok) == [True, False, True]
     err = br.errors[1]
     assert isinstance(err, bs.SimulationError) and err.block == "s"
@@ -180,19 +187,19 @@ def test_a_failing_variant_is_recorded_and_the_others_run_to_the_end():
 # -- what a batch is made of -----------------------------------------------------------------------
 def test_per_variant_mappings_equal_a_batch_axis(tdndo):
     G = [5.0, 6.0]
-    a = simulate_batch(tdndo, 0.5, params={"td_acc.G": G, "ndo_d.G": 20.0}, fast=False)
+    a = simulate_batch(tdndo, 0.5, params={"td_acc.G": G, "ndo_d.G": 20.0}, fast=False, min_batch=1)
     b = simulate_batch(tdndo, 0.5, params=[{"td_acc.G": g, "ndo_d.G": 20.0} for g in G],
-                       fast=False)
+                       fast=False, min_batch=1)
     assert np.array_equal(a.stack("y1.y"), b.stack("y1.y"))
     assert a.stack("y1.y").shape == (2, len(a[0].t))
 
 
 def test_bad_batch_specifications_are_refused_by_name(tdndo):
     with pytest.raises(bs.DiagramError, match="td_acc.Gx"):
-        simulate_batch(tdndo, 0.5, params={"td_acc.Gx": [1.0, 2.0]}, fast=False)
+        simulate_batch(tdndo, 0.5, params={"td_acc.Gx": [1.0, 2.0]}, fast=False, min_batch=1)
     with pytest.raises(bs.DiagramError, match="disagree"):
-        simulate_batch(tdndo, 0.5, n=3, params={"td_acc.G": [1.0, 2.0]}, fast=False)
+        simulate_batch(tdndo, 0.5, n=3, params={"td_acc.G": [1.0, 2.0]}, fast=False, min_batch=1)
     with pytest.raises(bs.DiagramError, match="give n"):
-        simulate_batch(tdndo, 0.5, fast=False)
+        simulate_batch(tdndo, 0.5, fast=False, min_batch=1)
     with pytest.raises(bs.DiagramError, match="'y1' has 1 states"):
-        simulate_batch(tdndo, 0.5, n=2, x0={"y1": np.zeros((2, 3))}, fast=False)
+        simulate_batch(tdndo, 0.5, n=2, x0={"y1": np.zeros((2, 3))}, fast=False, min_batch=1)

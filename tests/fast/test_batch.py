@@ -27,6 +27,7 @@ def test_compiled_batch_equals_compiled_single_runs(solver):
         single = bs.simulate(model, 2.0, params={"td_acc.G": G[j]}, solver=solver, fast=True)
         assert np.array_equal(br[j].Y, single.Y)
         assert np.array_equal(br[j].X, single.X)
-    plain = simulate_batch(model, 2.0, params={"td_acc.G": G}, solver="rk4", fast=False)
+    plain = simulate_batch(model, 2.0, params={"td_acc.G": G}, solver="rk4", fast=False,
+                           min_batch=1)
     if solver == "rk4":  # the batched plain path agrees to round-off
         assert np.max(np.abs(plain.stack("y1.y") - br.stack("y1.y"))) < 1e-12
