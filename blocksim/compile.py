@@ -10,6 +10,7 @@ look-ups, no validation and no graph work.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -21,12 +22,21 @@ from .diagram import Diagram
 from .errors import DiagramError, FastPathError, suggest
 from .flatten import FlatModel, Inport, flatten
 from .graph import Call, check_loops, port_graph, schedule
+from .inline import K, Namer, NotInlinable, R, V, inline_kernel, literal
 from .ports import Port
 
 if TYPE_CHECKING:
     from .fast.plan import FastPlan
 
 _EMPTY = np.zeros(0)
+#: Plans with inlined kernels kept per model, keyed by the parameter values baked into them.
+_PLAN_CACHE_SIZE = 4
+
+
+def inlining_default() -> bool:
+    """Whether plans inline scalar kernels: ``$BLOCKSIM_INLINE`` (``1`` default, ``0`` off)."""
+    return os.environ.get("BLOCKSIM_INLINE", "1").strip().lower() not in ("0", "false", "no",
+                                                                           "off")
 
 
 class _LayoutError(RuntimeError):
@@ -66,7 +76,7 @@ class CompiledModel:
         calls: the execution schedule.
     """
 
-    def __init__(self, flat: FlatModel, name: str = "diagram"):
+    def __init__(self, flat: FlatModel, name: str = "diagram", *, inline: bool | None = None):
         self.flat = flat
         self.name = name
         self.source = flat.source
@@ -150,6 +160,11 @@ class CompiledModel:
         self.stateful = [li for li, b in enumerate(self.blocks) if b.n_states]
         self.Y = np.zeros(self.n_outputs)
         self._generate()
+        #: whether the plain path's plan inlines scalar kernels (:meth:`set_inlining`)
+        self.inlining = inlining_default() if inline is None else bool(inline)
+        self._plans: dict[bytes, tuple[Any, Any, Any, str, list[int]]] = {}
+        if self.inlining:
+            self._install_inlined()
 
     # ------------------------------------------------------------------------------------------
     def _needed_for_derivatives(self) -> set[int]:
@@ -306,6 +321,255 @@ class CompiledModel:
         self.outputs: Callable[[float, np.ndarray], np.ndarray] = env["outputs"]
         self.rhs_into: Callable[[float, np.ndarray, np.ndarray], np.ndarray] = env["rhs"]
         self._env = env
+        rhs_into, n = self.rhs_into, self.n_states
+
+        def rhs_new(t: float, X: np.ndarray) -> np.ndarray:
+            return rhs_into(t, X, np.empty(n))
+
+        self._rhs_new = rhs_new
+        #: the one-call-per-block plan (outputs, rhs_into, rhs_new, source), for set_inlining
+        self._call_plan = (self.outputs, self.rhs_into, rhs_new, self.source_code)
+        #: leaf indices of the blocks whose kernels the current plan inlines
+        self.inlined_blocks: list[int] = []
+
+    # -- the plan with inlined kernels ---------------------------------------------------------
+    def set_inlining(self, on: bool) -> None:
+        """Switch the plain path between the inlined plan (default) and one call per block.
+
+        Both compute the same numbers; the one-call-per-block plan is the reference the
+        tests compare against, and easier to read when debugging a block.
+        """
+        self.inlining = bool(on)
+        if self.inlining:
+            self._install_inlined()
+        else:
+            self.outputs, self.rhs_into, self._rhs_new, self.source_code = self._call_plan
+            self.inlined_blocks = []
+
+    def _install_inlined(self) -> None:
+        """Use the inlined plan for the current parameter values (generated or cached)."""
+        key = self.P.tobytes()
+        plan = self._plans.get(key)
+        if plan is None:
+            try:
+                plan = self._generate_inlined()
+            except (NotInlinable, SyntaxError):
+                # Some output is never computed in order, or the emitted source is refused:
+                # the one-call-per-block plan is always correct.
+                plan = (*self._call_plan, [])
+            if len(self._plans) >= _PLAN_CACHE_SIZE:
+                self._plans.pop(next(iter(self._plans)))
+            self._plans[key] = plan
+        (self.outputs, self.rhs_into, self._rhs_new, self.source_code,
+         self.inlined_blocks) = plan
+        self._plan_key = key
+
+    def _generate_inlined(self) -> tuple[Any, Any, Any, str, list[int]]:
+        """The plain path with scalar kernels inlined and signals in local variables.
+
+        Same schedule, kernels and argument values as :meth:`_generate`; what differs is
+        where values live. A signal is a local variable of the generated function (or a
+        literal, when it is known at build time), a state element is unpacked once into a
+        local, and the parameters of an inlined kernel are literals: the plan is generated
+        again when ``P`` changes (:meth:`refresh_params`; a few plans are cached, so a
+        ``simulate(params=...)`` that sets and restores parameters does not regenerate).
+        A block whose kernel cannot be inlined (:mod:`blocksim.inline`), or that is
+        evaluated in groups of ports, is called exactly as in :meth:`_generate`, with its
+        inputs gathered from the locals. Outputs go to ``Y`` only in ``outputs(t, X)``.
+        """
+        env: dict[str, Any] = {"EMPTY": _EMPTY, "EMPTY_L": (), "Y": self.Y, "array": np.array,
+                               "tl": _as_list, "tolist": np.ndarray.tolist}
+        namer = Namer(env)
+        scalar = [bool(getattr(b, "scalar_kernel", False)) for b in self.blocks]
+        for li, lst in enumerate(self._param_lists):
+            if lst is not None:
+                env[f"PL{li}"] = lst
+            else:
+                env[f"P{li}"] = self.P[self.leaf_p[li]]
+        failed: set[tuple[int, str]] = set()
+        inlined: set[int] = set()
+        d_out: list[str] = []  # the derivatives' sources, in state order
+
+        def try_inline(li: int, kind: str, fn: Any, args: list, n: int, into: bool,
+                       lines: list[str]) -> list | None:
+            if not scalar[li] or (li, kind) in failed:
+                return None
+            try:
+                body, vals = inline_kernel(fn, namer, args, n, into)
+            except Exception:  # noqa: BLE001 - NotInlinable, or source the parser refuses:
+                failed.add((li, kind))  # keep the call (noted once: both functions call it)
+                return None
+            lines.append(f"    # {self.leaves[li]} ({kind}, inlined)")
+            lines.extend("    " + line for line in body)
+            inlined.add(li)
+            return vals
+
+        def function(calls: Sequence[int], derivatives: bool) -> list[str]:
+            sig: dict[int, Any] = {}
+            lines: list[str] = []
+            x_names = [f"x{j}" for j in range(self.n_states)]
+
+            def sig_src(i: int) -> str:
+                # A signal not computed yet in this function is one that the reading call's
+                # outputs do not depend on (declared reads): zeros, as for reads=().
+                return literal(0.0, namer) if i not in sig else (
+                    sig[i].src if isinstance(sig[i], R) else literal(sig[i].v, namer))
+
+            def set_signal(i: int, v: Any) -> None:
+                if isinstance(v, R) and not v.atom:
+                    lines.append(f"    s{i} = {v.src}")
+                    v = R(f"s{i}", atom=True)
+                sig[i] = v
+
+            def call_args(li: int, reads: bool = True) -> tuple[str, list]:
+                s = self.leaf_x[li]
+                idx = self.gather[li]
+                xs = [R(x_names[j], atom=True) for j in range(s.start, s.stop)]
+                if reads:
+                    us = [sig.get(int(i), K(0.0)) for i in idx]
+                else:
+                    us = [K(0.0)] * idx.size
+                ps = [K(v) for v in self._param_lists[li]] if scalar[li] else []
+                # the ordinary call's arguments
+                if s.stop == s.start:
+                    xa = "EMPTY_L" if scalar[li] else "EMPTY"
+                else:
+                    xa = f"{'XL' if scalar[li] else 'X'}[{s.start}:{s.stop}]"
+                if idx.size == 0:
+                    ua = "EMPTY_L" if scalar[li] else "EMPTY"
+                elif not reads:
+                    env[f"Z{li}"] = [0.0] * idx.size if scalar[li] else np.zeros(idx.size)
+                    ua = f"Z{li}"
+                else:
+                    lst = "[" + ", ".join(sig_src(int(i)) for i in idx) + "]"
+                    ua = lst if scalar[li] else f"array({lst})"
+                pa = f"PL{li}" if scalar[li] else f"P{li}"
+                return f"t, {xa}, {ua}, {pa}", [R("t", atom=True), V(xs), V(us), V(ps)]
+
+            def unpack(li: int, first: int, n: int, expr: str, prefix: str) -> None:
+                # A wrong number of values fails the unpacking (ValueError); the run's fault
+                # location (locate_fault) then names the block, as the length check did.
+                names = [f"{prefix}{first + j}" for j in range(n)]
+                if n == 1:
+                    v = f"{expr}[0]" if scalar[li] else f"float({expr}[0])"
+                    lines.append(f"    {names[0]} = {v}")
+                else:
+                    v = expr if scalar[li] else f"tl({expr})"
+                    lines.append(f"    {', '.join(names)}, = {v}")
+
+            for k in calls:
+                call = self.calls[k]
+                li = call.leaf
+                blk = self.blocks[li]
+                full = tuple(blk.output_ports)
+                reads = any(blk.reads(p) for p in call.ports)
+                base = self.leaf_out[li].start
+                n_out = self.leaf_out[li].stop - base
+                arg_src, arg_vals = call_args(li, reads)
+                if call.ports == full:
+                    into = self._out_into[li]
+                    vals = try_inline(li, "outputs", into or self._out_fns[li], arg_vals,
+                                      n_out, into is not None, lines)
+                    if vals is not None:
+                        for j, v in enumerate(vals):
+                            set_signal(base + j, v)
+                        continue
+                    env[f"f{k}"] = into or self._out_fns[li]
+                    if into is not None:
+                        env[f"B{li}"] = [0.0] * n_out if scalar[li] else np.zeros(n_out)
+                        lines.append(f"    f{k}({arg_src}, B{li})")
+                        expr = f"B{li}"
+                    else:
+                        expr = f"f{k}({arg_src})"
+                    unpack(li, base, n_out, expr, "s")
+                    for j in range(n_out):
+                        sig[base + j] = R(f"s{base + j}", atom=True)
+                    continue
+                # Ports evaluated in groups: the ordinary call, as in _generate.
+                part = blk.output_function_for(call.ports)
+                into = self._out_into[li] if part is None else None
+                env[f"f{k}"] = part or into or self._out_fns[li]
+                if into is not None:
+                    env[f"B{li}"] = [0.0] * n_out if scalar[li] else np.zeros(n_out)
+                    lines.append(f"    f{k}({arg_src}, B{li})")
+                    expr = f"B{li}"
+                else:
+                    lines.append(f"    _o = f{k}({arg_src})")
+                    expr = "_o"
+                j = 0
+                for p in call.ports:
+                    o, m = self.out_offset[(li, p)], blk.output_ports[p].size
+                    src = j if part is not None else o - base
+                    if m == 1:
+                        v = f"{expr}[{src}]" if scalar[li] else f"float({expr}[{src}])"
+                        lines.append(f"    s{o} = {v}")
+                    else:
+                        v = f"{expr}[{src}:{src + m}]"
+                        v = v if scalar[li] else f"tl({v})"
+                        lines.append(f"    {', '.join(f's{o + i}' for i in range(m))}, = {v}")
+                    for i in range(m):
+                        sig[o + i] = R(f"s{o + i}", atom=True)
+                    j += m
+            if not derivatives:
+                missing = [i for i in range(self.n_outputs) if i not in sig]
+                if missing:
+                    raise NotInlinable(f"outputs {missing[:5]} never computed")
+                out = ", ".join(sig_src(i) for i in range(self.n_outputs))
+                lines.append(f"    Y[:] = ({out},)" if self.n_outputs else "    pass")
+                return lines
+            d_vals: list[str] = []
+            for li in self.stateful:
+                s = self.leaf_x[li]
+                n = s.stop - s.start
+                arg_src, arg_vals = call_args(li)
+                into = self._der_into[li]
+                vals = try_inline(li, "derivatives", into or self._der_fns[li], arg_vals, n,
+                                  into is not None, lines)
+                if vals is not None:
+                    for j, v in enumerate(vals):
+                        if isinstance(v, R) and not v.atom:
+                            lines.append(f"    d{s.start + j} = {v.src}")
+                            v = R(f"d{s.start + j}", atom=True)
+                        # float(): a new dX array built from literals must be a float one
+                        d_vals.append(v.src if isinstance(v, R) else literal(float(v.v), namer))
+                    continue
+                env[f"g{li}"] = into or self._der_fns[li]
+                if into is not None:
+                    env[f"D{li}"] = [0.0] * n if scalar[li] else np.zeros(n)
+                    lines.append(f"    g{li}({arg_src}, D{li})")
+                    expr = f"D{li}"
+                else:
+                    expr = f"g{li}({arg_src})"
+                unpack(li, s.start, n, expr, "d")
+                d_vals += [f"d{s.start + j}" for j in range(n)]
+            d_out.extend(d_vals)
+            return lines
+
+        def head(body: list[str]) -> list[str]:
+            text = "\n".join(body)
+            out = []
+            if "XL" in text or any(f"x{j}" in text for j in range(self.n_states)):
+                out.append("    XL = tolist(X)")
+                if self.n_states:
+                    out.append(f"    {', '.join(f'x{j}' for j in range(self.n_states))}, = XL")
+            return out + body
+
+        needed = self._needed_for_derivatives()
+        out_body = function(range(len(self.calls)), False)
+        rhs_body = function([k for k in range(len(self.calls)) if k in needed], True)
+        dx = f"({', '.join(d_out)},)"
+        env["FLOAT"] = np.float64
+        # rhs_new serves scipy's solvers, which want a new array per call: one array built
+        # from the values costs less than allocating one and copying into it.
+        src = ["def outputs(t, X):", *head(out_body), "    return Y", "",
+               "def rhs(t, X, dX):", *head(rhs_body), *([f"    dX[:] = {dx}"] if d_out else []),
+               "    return dX", "",
+               "def rhs_new(t, X):", *head(rhs_body), f"    return array({dx if d_out else '()'}, "
+               "FLOAT)", ""]
+        source = "\n".join(src)
+        code = compile(source, f"<blocksim inlined plan of {self.name}>", "exec")
+        exec(code, env)  # our own generated source: kernels' code re-emitted, names, literals
+        return env["outputs"], env["rhs"], env["rhs_new"], source, sorted(inlined)
 
     # -- the compiled fast path -------------------------------------------------------------------
     def fast_plan(self) -> FastPlan:
@@ -335,7 +599,7 @@ class CompiledModel:
     # -- the plain calls -------------------------------------------------------------------------
     def rhs(self, t: float, X: np.ndarray) -> np.ndarray:
         """x' at (t, X) as a new array (what scipy's solvers want)."""
-        return self.rhs_into(t, X, np.empty(self.n_states))
+        return self._rhs_new(t, X)
 
     # -- the interpreted path (analysis, diagnosis): same kernels, explicit P, perturbations ---
     def evaluate(
@@ -484,6 +748,8 @@ class CompiledModel:
         for li, lst in enumerate(self._param_lists):
             if lst is not None:
                 lst[:] = self.P[self.leaf_p[li]].tolist()
+        if self.inlining and self.P.tobytes() != self._plan_key:
+            self._install_inlined()  # the inlined plan has the parameter values as literals
 
     def set_param(self, name: str, value: Any) -> None:
         """Set parameter ``block.param`` in place (no rebuild needed)."""
