@@ -23,6 +23,7 @@ _ADAPTIVE_CLASSES = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Rada
 SOLVERS = FIXED_STEP + ADAPTIVE
 
 Progress = Callable[[float], None]
+_isfinite1 = math.isfinite
 
 
 class NonFinite(Exception):
@@ -245,7 +246,11 @@ def integrate_adaptive(
             if rhs_checks_finite:
                 bad = d is None
             else:
-                bad = not (isfinite(d).all() and isfinite(x).all())
+                # One sum of squares is finite when every element is (two dot products cost
+                # a third of two isfinite reductions); if it is not, the exact test decides,
+                # since a sum of large finite squares may overflow too.
+                bad = not (_isfinite1(d.dot(d) + x.dot(x))
+                           or (isfinite(d).all() and isfinite(x).all()))
             if bad:
                 raise NonFinite(t, last[1].copy(), last[0], x.copy())
             return d
