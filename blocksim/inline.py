@@ -20,6 +20,9 @@ helper functions: called, not inlined), ``len``, two-argument ``min`` / ``max`` 
 conditional expressions with the builtins' exact semantics), constant-index subscripts and
 slices of ``x``, ``u``, ``p``, ``y`` and of global tuples, and a final ``return`` of a
 tuple (or of ``x``, ``u``, ``p`` or a slice of them).
+
+Globals that are numbers, or tuples of numbers, are read once, at build time (module
+constants such as ``_ZEROS7``); other globals (functions, modules) are bound as objects.
 """
 
 from __future__ import annotations

@@ -316,3 +316,39 @@ def _loops_on_a_value(t, x, u, p):
 def test_unsupported_kernels_are_refused(fn):
     with pytest.raises(NotInlinable):
         _inline(fn, us=(1.0, 2.0))
+
+
+# -- whole diagrams ----------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", range(4))
+def test_random_diagrams_inlined_equal_calls(seed):
+    from .test_compile import random_diagram
+
+    model = random_diagram(seed).build()
+    assert model.inlined_blocks
+    assert_same_functions(model, points=10, seed=seed)
+    a, b = both(model, 1.0, solver="rk4", dt=1e-3, log_dt=0.05)
+    assert_identical(a, b)
+
+
+def test_subsystems_and_python_functions_mix_with_inlined_blocks():
+    inner = bs.Diagram("inner")
+    inner.add("k", Gain(-2.0))
+    inner.add("f", bs.library.Function(lambda t, x, u, p: [math.tanh(u[0])],
+                                       inputs={"u": ()}, outputs={"y": ()}))
+    inner.add("s", Sum("+-"))
+    inner.connect_all(["k.y -> s.u1", "f.y -> s.u2"])
+    inner.expose_input("u", ["k.u", "f.u"])
+    inner.expose_output("y", "s.y")
+    d = bs.Diagram("outer")
+    d.add("ctrl", inner)
+    d.add("i", Integrator(1.0))
+    d.connect_all(["i.y -> ctrl.u", "ctrl.y -> i.u"])
+    model = d.build()
+    names = {model.leaves[li] for li in model.inlined_blocks}
+    assert "ctrl.k" in names and "ctrl.f" not in names
+    body = model.source_code[model.source_code.index("def rhs"):].splitlines()[1:]
+    for line in body:  # the qualified names do not leak attribute-like text into the code
+        assert "ctrl." not in line, line
+    assert_same_functions(model)
+    a, b = both(model, 2.0, solver="rk4", dt=1e-2)
+    assert_identical(a, b)
