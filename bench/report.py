@@ -247,12 +247,11 @@ def _scaling(d: dict[str, Any]) -> list[str]:
 # -- part (d) -------------------------------------------------------------------------------------
 #: Rows of the main-job phase table: key in ``median_s`` -> what it covers.
 _PHASE_ROWS = {
-    "startup": "start-up: interpreter, imports, reading the file, building the model, loading "
-               "the compiled plan",
+    "startup": "start-up: interpreter, imports, reading the file, building the model",
     "simulations": "the simulations",
     "metrics": "signal columns and metrics",
-    "npz": "`result.npz` (3 files)",
-    "csv": "`signals.csv` (3 files)",
+    "npz": "`result.npz` (one per Lambda)",
+    "csv": "`signals.csv` (one per Lambda)",
     "figures": "Figs. 3-19 (17 PNGs)",
     "summary": "`summary.json` and the printed table",
 }

@@ -479,7 +479,8 @@ json.dump({"rc": rc, "import_s": t1 - t0, "command_s": t2 - t1,
 """
 
 #: Phases of the main job, in the order of the table (``startup`` is the rest: interpreter,
-#: imports, reading the file, building the model, loading the compiled plan, the table).
+#: imports, reading the file, building the model; loading the compiled plan happens in the
+#: first simulation).
 MAIN_JOB_PHASES = ("startup", "simulations", "metrics", "npz", "csv", "figures", "summary")
 
 
