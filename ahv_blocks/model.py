@@ -81,6 +81,8 @@ __all__ = [
     "derived_outputs",
     "feedback_terms",
     "perturb_vector",
+    "matvec_small",
+    "solve_small",
     "speed_of_sound",
     "speed_of_sound_1d",
     "trim",
@@ -572,21 +574,107 @@ DERIVED_UNITS: Mapping[str, str] = MappingProxyType(
 )  # fmt: skip
 
 
+# The tables as tuples for the scalar kernel: loops over them unroll when compiled.
+_US76_H_T = tuple(_US76_H.tolist())
+_US76_T_T = tuple(_US76_T.tolist())
+
+
 def speed_of_sound_1d(h: float) -> float:
     """US Standard Atmosphere 1976 speed of sound (m/s) at geometric altitude ``h`` (m).
 
-    Scalar kernel, ``numba.njit``-compatible (the tables become compile-time constants); also
-    works elementwise on arrays. Temperature is clamped to its end values outside 0 .. 86 km
-    (84.852 km geopotential).
+    Scalar kernel (one float), ``numba.njit``-compatible; :func:`speed_of_sound` is the
+    elementwise form and gives the same values. Temperature is clamped to its end values
+    outside 0 .. 86 km (84.852 km geopotential).
     """
-    geopotential = _US76_R0 * h / (_US76_R0 + h)
-    temperature = np.interp(geopotential, _US76_H, _US76_T)
-    return np.sqrt(_GAMMA_AIR * _R_AIR * temperature)
+    g = _US76_R0 * h / (_US76_R0 + h)
+    # np.interp(g, _US76_H, _US76_T) written out: numba's generic np.interp took seconds of
+    # the AHV loop's compilation. numpy's cases and formula (clamped ends, the table value at
+    # a knot, slope * (g - h_j) + T_j between), so the values are equal.
+    last = len(_US76_H_T) - 1
+    if g != g:  # NaN
+        temperature = g
+    elif g < _US76_H_T[0]:
+        temperature = _US76_T_T[0]
+    elif g >= _US76_H_T[last]:
+        temperature = _US76_T_T[last]
+    else:
+        j = 0
+        for i in range(1, last):
+            if _US76_H_T[i] <= g:
+                j = i
+        if _US76_H_T[j] == g:
+            temperature = _US76_T_T[j]
+        else:
+            slope = (_US76_T_T[j + 1] - _US76_T_T[j]) / (_US76_H_T[j + 1] - _US76_H_T[j])
+            temperature = slope * (g - _US76_H_T[j]) + _US76_T_T[j]
+    return math.sqrt(_GAMMA_AIR * _R_AIR * temperature)
 
 
 def speed_of_sound(h: ArrayLike) -> NDArray[np.float64]:
     """:func:`speed_of_sound_1d` for any array-like ``h`` (m); same shape, m/s."""
-    return np.asarray(speed_of_sound_1d(np.asarray(h, dtype=np.float64)), dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    geopotential = _US76_R0 * h / (_US76_R0 + h)
+    temperature = np.interp(geopotential, _US76_H, _US76_T)
+    return np.asarray(np.sqrt(_GAMMA_AIR * _R_AIR * temperature), dtype=np.float64)
+
+
+def solve_small(a: Sequence[float], b: Sequence[float]) -> list[float]:
+    """``x`` with ``A x = b``: ``a`` holds the ``n * n`` entries of ``A`` row by row, ``b`` the
+    ``n`` right-hand sides (tuples, lists or 1-D arrays).
+
+    Gaussian elimination with partial pivoting (the first largest ``|pivot|`` of each column,
+    as LAPACK's ``dgetrf``), in scalar code that numba compiles in a fraction of a second and
+    that runs on Python floats as fast as ``np.linalg.solve`` on small arrays; the plant uses
+    it on both paths for its 7x7 channel Jacobian, so they agree to the bit. (numba's generic
+    ``np.linalg.solve`` took about a third of the AHV loop's compilation.) Raises
+    ``np.linalg.LinAlgError`` for an exactly singular ``A``, as ``np.linalg.solve`` does.
+    """
+    n = len(b)
+    m = [float(v) for v in a]
+    x = [float(v) for v in b]
+    for k in range(n):
+        piv = k
+        big = abs(m[k * n + k])
+        for i in range(k + 1, n):
+            v = abs(m[i * n + k])
+            if v > big:
+                big = v
+                piv = i
+        if big == 0.0:
+            raise _LinAlgError("Singular matrix")
+        if piv != k:
+            for j in range(k, n):
+                m[k * n + j], m[piv * n + j] = m[piv * n + j], m[k * n + j]
+            x[k], x[piv] = x[piv], x[k]
+        pivot = m[k * n + k]
+        for i in range(k + 1, n):
+            f = m[i * n + k] / pivot
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    m[i * n + j] -= f * m[k * n + j]
+                x[i] -= f * x[k]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for j in range(i + 1, n):
+            s -= m[i * n + j] * x[j]
+        x[i] = s / m[i * n + i]
+    return x
+
+
+def matvec_small(a: Sequence[float], v: Sequence[float]) -> list[float]:
+    """``A v`` with ``a`` the ``n * n`` entries of ``A`` row by row (sums in index order):
+    scalar code for the blocks, the same on both paths and no BLAS call per evaluation."""
+    n = len(v)
+    out = [0.0] * n
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += a[i * n + j] * v[j]
+        out[i] = s
+    return out
+
+
+_LinAlgError = np.linalg.LinAlgError
 
 
 def derived_outputs(x: ArrayLike, p: ParamsLike, u: ArrayLike | None = None) -> NDArray[np.float64]:

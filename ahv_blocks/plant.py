@@ -132,8 +132,9 @@ class Plant(Block):
                     active = True
             if active:
                 p0 = [p[2 + i] for i in range(N_P)]
-                J = np.array(K.channel_jacobian(x, p0)).reshape((7, 7))
-                c = np.linalg.solve(J, np.array([u[2 + i] for i in range(7)]))
+                # scalar elimination, not np.linalg.solve: the same on both paths, and
+                # numba's generic solve was a third of the AHV loop's compile time
+                c = M.solve_small(K.channel_jacobian(x, p0), [u[2 + i] for i in range(7)])
                 return (f[0] + c[0], f[1] + c[1], f[2] + c[2], f[3] + c[3], f[4] + c[4],
                         f[5] + c[5], f[6] + c[6])
         return f
@@ -212,13 +213,14 @@ class LumpedDisturbance(Block):
     def outputs(t, x, u, p):
         xs = as_floats(u[0:7])
         pf = as_floats(p)
-        J = np.array(K.channel_jacobian(xs, pf)).reshape((7, 7))
         ct = K.channel_terms(xs, pf)
         b0, b1 = u[14], u[15]
         top_v = ct[7] + ct[9] * b0 + ct[10] * b1
         top_h = ct[8] + ct[11] * b0 + ct[12] * b1
-        nominal = np.array([ct[1], ct[2], top_v, ct[4], ct[5], ct[6], top_h])
-        return J @ u[7:14] - nominal
+        # J_T(x) x'_true in scalar code (no arrays, no BLAS call), the same on both paths
+        jx = M.matvec_small(K.channel_jacobian(xs, pf), as_floats(u[7:14]))
+        return (jx[0] - ct[1], jx[1] - ct[2], jx[2] - top_v, jx[3] - ct[4], jx[4] - ct[5],
+                jx[5] - ct[6], jx[6] - top_h)
 
 
 class TrimInput(Block):

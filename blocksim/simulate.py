@@ -94,6 +94,8 @@ def choose_path(model: CompiledModel, fast: Any, solver: str) -> tuple[Any, dict
             plan.prepare_loop()
         elif solver == "RK45":
             plan.prepare_rk45()  # compiled RK45 loop: compile now, not inside the run's time
+        else:
+            plan.prepare_finite()  # scipy's solvers on the compiled right-hand side
     except FastPathError as err:
         if mode is True:
             raise

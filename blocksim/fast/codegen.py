@@ -1,4 +1,4 @@
-"""Source of the compiled module: one right-hand side, the logging outputs, the RK4/Euler and RK45 loops.
+"""Source of the compiled module: the right-hand side, logging outputs, RK4/Euler and RK45 loops.
 
 The plan is the plain path's (:class:`blocksim.compile.CompiledModel`: the same schedule, the
 same gather indices, the same kernels), written for numba instead of CPython:
@@ -30,10 +30,14 @@ from .rk45 import rk45_source
 
 #: Bumped when the generated code changes meaning (part of the cache key).
 #: 2: the compiled RK45 loop (blocksim.fast.rk45) is part of every module.
-CODEGEN_VERSION = 2
+#: 3: rhs_finite compiled on first use; the RK45 loop's helpers inlined.
+CODEGEN_VERSION = 3
 
-# Explicit signatures: compiled (or loaded from the cache) when the module is imported, with
-# exactly these types, so no call during a run compiles anything.
+# Explicit signatures: rhs and outputs are compiled (or loaded from the cache) when the module
+# is imported, the loops and rhs_finite when a run first needs them (FastPlan.prepare_*), with
+# exactly these types, so no call during a run compiles anything. Each function that calls
+# rhs or outputs links and compiles their whole code again (numba links callees into every
+# caller's module), so functions nobody runs are not compiled at all.
 SIG_RHS = "void(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
 SIG_RHS_FINITE = "boolean(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
 SIG_OUTPUTS = "void(float64, float64[::1], float64[::1], float64[::1])"
@@ -66,7 +70,7 @@ class Generated:
 
 _LOOP = '''
 
-@njit("{SIG_RHS_FINITE}", cache=True)
+@njit(cache=True)
 def rhs_finite(t, X, dX, P, W):
     """rhs, then whether X and dX are all finite (for the adaptive solvers)."""
     rhs(t, X, dX, P, W)
@@ -303,8 +307,7 @@ def generate(model: Any) -> Generated:
     for k, chunk in enumerate(per_call):
         emit(chunk, calls[k].leaf)
     src.append("    return")
-    source = ("\n".join(src) + "\n" + _LOOP.replace("{SIG_RHS_FINITE}", SIG_RHS_FINITE)
-              + rk45_source())
+    source = "\n".join(src) + "\n" + _LOOP + rk45_source()
     return Generated(source, kernels, n_work, line_leaf)
 
 

@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import FastPathError
 from ..solvers import KernelFault, NonFinite, Progress, Trajectory, _first_bad_stage
 from . import cache
-from .codegen import SIG_INTEGRATE, Generated, generate
+from .codegen import SIG_INTEGRATE, SIG_RHS_FINITE, Generated, generate
 from .convert import Converter
 from .intrinsics import view
 from .rk45 import SIG_RK45
@@ -76,8 +76,7 @@ def _build(model: Any) -> FastPlan:
         mod, reused = cache.load_module(path, key, namespace)
     except Exception as exc:  # numba rejected something: find which block, then report it
         raise _rejected(model, gen, namespace, exc) from None
-    hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.rhs, mod.outputs,
-                                                           mod.rhs_finite))
+    hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.rhs, mod.outputs))
     info = {"used": True, "file": str(path), "compile_s": _time.perf_counter() - t0,
             "cache": "memory" if reused else ("hit" if hits else "miss")}
     return FastPlan(model, mod, gen, info)
@@ -168,7 +167,7 @@ class FastPlan:
         self._mod = module
         self._rhs = module.rhs
         self._outputs = module.outputs
-        self._rhs_finite = module.rhs_finite
+        self._rhs_finite = None  # compiled on first use (prepare_finite)
         self.W = np.zeros(gen.n_work)
         self.Y = self.W[:model.n_outputs]
         self._loop_ready = False
@@ -186,8 +185,28 @@ class FastPlan:
         self._rhs(t, np.ascontiguousarray(x, dtype=np.float64), dx, self.model.P, self.W)
         return dx
 
+    def prepare_finite(self) -> float:
+        """Compile (or load) ``rhs_finite``, which :meth:`rhs_checked` calls (scipy's adaptive
+        solvers); returns the seconds it took.
+
+        Raises:
+            FastPathError: numba cannot compile it (the caller falls back or reports).
+        """
+        if self._rhs_finite is not None:
+            return 0.0
+        t0 = _time.perf_counter()
+        try:
+            self._mod.rhs_finite.compile(SIG_RHS_FINITE)
+        except Exception as exc:  # the same code for every diagram: unexpected
+            raise FastPathError(f"{self.model.name}: numba cannot compile rhs_finite: "
+                                f"{_first_line(exc)}") from exc
+        self._rhs_finite = self._mod.rhs_finite
+        return _time.perf_counter() - t0
+
     def rhs_checked(self, t: float, x: np.ndarray) -> np.ndarray | None:
         """:meth:`rhs`, or ``None`` when ``x`` or ``x'`` is not finite (checked compiled)."""
+        if self._rhs_finite is None:
+            self.prepare_finite()
         dx = np.empty(self.model.n_states)
         if self._rhs_finite(t, np.ascontiguousarray(x, dtype=np.float64), dx, self.model.P,
                             self.W):

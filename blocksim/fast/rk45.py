@@ -56,12 +56,14 @@ BUF_XS, BUF_YN, BUF_Y, BUF_YD = range(4)
 # What the loop returns.
 ST_RUNNING, ST_DONE, ST_NONFINITE, ST_LOG_NONFINITE, ST_TOO_SMALL, ST_PAST_TROUBLE = range(6)
 
+# The helpers are inlined into rk45 (numba IR): a separate dispatcher that calls rhs or
+# outputs would link and compile their whole code once more.
 _TEMPLATE = '''
 
 # -- RK45: scipy.integrate.RK45 compiled (blocksim.fast.rk45) ----------------------------------
 {TABLEAU}
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dot_kt(K, s, a, out):
     """out = K[:s].T @ a, as numpy computes it: BLAS dgemv on the (n, s) view, or a dot
     product when n == 1 (numpy takes a one-row matrix for a vector)."""
@@ -71,7 +73,7 @@ def _dot_kt(K, s, a, out):
         np.dot(K[:s].T, a, out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dot_qp(Q, p, out):
     """out = Q @ p (the dense output), as numpy computes it (see _dot_kt)."""
     if Q.shape[0] == 1:
@@ -80,7 +82,7 @@ def _dot_qp(Q, p, out):
         np.dot(Q, p, out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rk45_fun(t, x, out, S, I, buf, P, W):
     """One evaluation as integrate_adaptive's fun: counted (before the call, as scipy counts),
     time clamped below the piece's end, then x and out checked finite."""
@@ -94,7 +96,7 @@ def _rk45_fun(t, x, out, S, I, buf, P, W):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rk45_log(tk, x, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
     """Log sample tk of state x (copied to YD first, so a fault names this state)."""
     n = YD.shape[0]
