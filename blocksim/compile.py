@@ -2,9 +2,10 @@
 
 Everything that can be decided before the run is decided here: the execution order, the slices
 of the engine-owned state vector, the parameter vector, the gather indices that assemble each
-block's input, and preallocated buffers. The result is straight-line Python source (one
-statement per block call), compiled once; the right-hand side the solver calls does no name
-look-ups, no validation and no graph work.
+block's input, and preallocated buffers. The result is straight-line Python source, compiled
+once; the right-hand side the solver calls does no name look-ups, no validation and no graph
+work. Two plans are written: one statement per block call (the reference), and the default one
+in which scalar kernels are inlined (:mod:`blocksim.inline`) and signals are local variables.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class CompiledModel:
         state_slices: leaf name -> slice of X. ``state_names``: one name per element of X.
         param_slices: ``"block.param"`` -> (slice of P, shape).
         calls: the execution schedule.
+        inlining: whether the plain path runs the inlined plan; ``inlined_blocks``: the leaf
+            indices whose kernels it inlines (:meth:`set_inlining`).
     """
 
     def __init__(self, flat: FlatModel, name: str = "diagram", *, inline: bool | None = None):
@@ -550,12 +553,12 @@ class CompiledModel:
 
         def head(body: list[str]) -> list[str]:
             text = "\n".join(body)
-            out = []
-            if "XL" in text or any(f"x{j}" in text for j in range(self.n_states)):
-                out.append("    XL = tolist(X)")
-                if self.n_states:
-                    out.append(f"    {', '.join(f'x{j}' for j in range(self.n_states))}, = XL")
-            return out + body
+            names = ", ".join(f"x{j}" for j in range(self.n_states))
+            if "XL[" in text:  # an ordinary call takes its states as a slice of the list
+                return ["    XL = tolist(X)", *([f"    {names}, = XL"] if names else []), *body]
+            if any(f"x{j}" in text for j in range(self.n_states)):
+                return [f"    {names}, = tolist(X)", *body]
+            return body
 
         needed = self._needed_for_derivatives()
         out_body = function(range(len(self.calls)), False)
@@ -812,10 +815,15 @@ class CompiledModel:
         return simulate(self, t_end, **kwargs)
 
 
-def compile_diagram(diagram: Diagram, *, name: str | None = None) -> CompiledModel:
-    """Flatten ``diagram``, check it and compile its execution plan."""
+def compile_diagram(diagram: Diagram, *, name: str | None = None,
+                    inline: bool | None = None) -> CompiledModel:
+    """Flatten ``diagram``, check it and compile its execution plan.
+
+    ``inline`` chooses the plain path's plan (see :meth:`CompiledModel.set_inlining`);
+    ``None`` follows ``$BLOCKSIM_INLINE``.
+    """
     flat = flatten(diagram)
-    return CompiledModel(flat, name or diagram.name)
+    return CompiledModel(flat, name or diagram.name, inline=inline)
 
 
 def port_of(model: CompiledModel, leaf: int, port: str) -> Port:

@@ -352,3 +352,32 @@ def test_subsystems_and_python_functions_mix_with_inlined_blocks():
     assert_same_functions(model)
     a, b = both(model, 2.0, solver="rk4", dt=1e-2)
     assert_identical(a, b)
+
+
+class WrongLengthPair(Block):
+    """Two outputs; the kernel (not inlinable: it calls sum on a list) returns three values."""
+
+    scalar_kernel = True
+
+    def __init__(self) -> None:
+        super().__init__(inputs={"u": Port()}, outputs={"a": Port(), "b": Port()})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        s = sum(u)
+        return s, s, s
+
+
+def test_a_called_kernel_of_the_wrong_length_is_named():
+    d = bs.Diagram("layout2")
+    d.add("c", Step(t_step=0.0, final=1.0))
+    d.add("w", WrongLengthPair())
+    d.add("i", Integrator())
+    d.connect_all(["c.y -> w.u", "w.a -> i.u"])
+    model = d.build()
+    assert model.leaf_index["w"] not in model.inlined_blocks
+    for kw in ({"solver": "rk4", "dt": 0.01}, {"solver": "RK45"}):
+        with pytest.raises(bs.SimulationError) as err:
+            bs.simulate(model, 1.0, fast=False, **kw)
+        assert err.value.block == "w"
+        assert "returned 3 values; the output ports declare 2" in str(err.value)
