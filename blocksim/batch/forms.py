@@ -189,22 +189,38 @@ def store_rows(Y: np.ndarray, lo: int, values: Any) -> None:
         Y[lo + i] = v
 
 
+#: How many variants the probe's reference evaluates (spread over the batch): a form that
+#: broadcasts wrongly is wrong in every column, and the reference costs one call per column.
+PROBE_COLUMNS = 8
+
+
+def probe_columns(n: int) -> np.ndarray:
+    """The variants a probe checks: all of a small batch, else :data:`PROBE_COLUMNS` spread
+    from the first to the last."""
+    if n <= PROBE_COLUMNS:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, PROBE_COLUMNS).round().astype(np.intp))
+
+
 def _reference(fn: Callable[..., Any], scalar: bool, into: bool, n_out: int, t: float,
-               x: np.ndarray, u: np.ndarray, pb: np.ndarray) -> np.ndarray | None:
-    """The kernel called once per variant (the truth a form must reproduce), or ``None`` when
-    the kernel itself raises at this point (the point cannot judge a form)."""
-    p_cols = [pb[:, j].tolist() if scalar else pb[:, j].copy() for j in range(pb.shape[1])]
-    out = np.empty((n_out, pb.shape[1]))
+               x: np.ndarray, u: np.ndarray, pb: np.ndarray,
+               cols: np.ndarray) -> np.ndarray | None:
+    """The kernel called once per variant of ``cols`` (the truth a form must reproduce), or
+    ``None`` when the kernel itself raises at this point (the point cannot judge a form)."""
+    p_cols = [pb[:, j].tolist() if scalar else pb[:, j].copy() for j in cols]
+    out = np.empty((n_out, cols.size))
     try:
         with np.errstate(all="ignore"):
-            return loop_call(fn, scalar, into, n_out, t, x, u, p_cols, out)
+            return loop_call(fn, scalar, into, n_out, t, x[:, cols], u[:, cols], p_cols, out)
     except Exception:  # noqa: BLE001 - e.g. math.sqrt of a negative random probe value
         return None
 
 
 def _try(form: Form, into: bool, n_out: int, t: float, x: np.ndarray, u: np.ndarray,
-         pb: np.ndarray, want: np.ndarray) -> bool:
-    n = want.shape[1]
+         pb: np.ndarray, want: np.ndarray, cols: np.ndarray) -> bool:
+    # The form runs on the whole batch (its size can matter to broadcasting), the reference
+    # on ``cols``.
+    n = pb.shape[1]
     p = mixed_params(pb) if form.p_style == P_MIXED else pb
     try:
         with np.errstate(all="ignore"):
@@ -222,7 +238,8 @@ def _try(form: Form, into: bool, n_out: int, t: float, x: np.ndarray, u: np.ndar
     # Round-off only: numpy's ufuncs and the math module may differ in the last bit, and a
     # batched solve may sum in another order. A wrong form (wrong axis, wrong branch) is off
     # by far more than this.
-    return bool(np.allclose(got, want, rtol=PROBE_RTOL, atol=PROBE_ATOL, equal_nan=True))
+    return bool(np.allclose(got[:, cols], want, rtol=PROBE_RTOL, atol=PROBE_ATOL,
+                            equal_nan=True))
 
 
 def choose_form(fn: Callable[..., Any], *, scalar: bool, into: bool, n_out: int,
@@ -233,7 +250,9 @@ def choose_form(fn: Callable[..., Any], *, scalar: bool, into: bool, n_out: int,
     takes lists on the plain path; ``into`` that it writes ``n_out`` values into its last
     argument instead of returning them.
     """
-    wants = [(t, x, u, _reference(fn, scalar, into, n_out, t, x, u, pb)) for t, x, u in probes]
+    cols = probe_columns(pb.shape[1])
+    wants = [(t, x, u, _reference(fn, scalar, into, n_out, t, x, u, pb, cols))
+             for t, x, u in probes]
     wants = [w for w in wants if w[3] is not None]
     candidates: list[Form] = []
     reg = registered_form(fn)
@@ -245,7 +264,8 @@ def choose_form(fn: Callable[..., Any], *, scalar: bool, into: bool, n_out: int,
     candidates.append(Form("vectorized", vec, P_ROWS))
     if wants:
         for form in candidates:
-            if all(_try(form, into, n_out, t, x, u, pb, want) for t, x, u, want in wants):
+            if all(_try(form, into, n_out, t, x, u, pb, want, cols)
+                   for t, x, u, want in wants):
                 return form
     return Form("loop", fn)
 
