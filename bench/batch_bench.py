@@ -39,15 +39,20 @@ def _model() -> Any:
     return DiagramFile.read(FIG1).build()
 
 
-def measure(model: Any, n: int, horizon: float, fast: bool, seed: int = 11) -> dict[str, Any]:
-    """One batch of ``n`` variants: wall time, runs/s, failures, path."""
+def measure(model: Any, n: int, horizon: float, fast: bool, seed: int = 11,
+            min_batch: int = 1) -> dict[str, Any]:
+    """One batch of ``n`` variants: wall time, runs/s, failures, path.
+
+    ``min_batch=1`` (the default here) runs the batched plan at every size on the plain path;
+    a larger value runs smaller batches one by one, as ``simulate_batch`` does by default.
+    """
     from blocksim.batch import simulate_batch
 
     offsets = np.random.default_rng(seed).uniform(-0.15, 0.15, (n, 17))
     params = {"unc.offsets": offsets, "unc.t_on": 0.5, "dist.t_on": 0.5, "unc.Lambda": 0.0}
     t0 = time.perf_counter()
     br = simulate_batch(model, horizon, params=params, solver="rk4", dt=2e-3, log_dt=0.1,
-                        fast=fast)
+                        fast=fast, min_batch=min_batch)
     wall = time.perf_counter() - t0
     eh = np.abs(br.stack("plant.x")[:, :, 4] - br.stack("h_ref.y")).max(axis=1)
     return {"n": n, "fast": fast, "wall": wall, "runs_per_s": n / wall,
@@ -63,13 +68,16 @@ def part_batch(horizon: float = 20.0, sizes: tuple[int, ...] = SIZES) -> dict[st
     model = _model()
     rows = []
     paths = [False] + ([True] if numba_available() else [])
-    for fast in paths:
+    modes = [(fast, 1) for fast in paths]
+    modes.insert(1, (False, 10**9))  # the plain path's single runs, for comparison
+    for fast, min_batch in modes:
         measure(model, 2, 1.0, fast)  # warm-up: imports, compiled plan, caches
         for n in sizes:
-            rows.append(measure(model, n, horizon, fast))
-            print(f"batch {n:5d} {'compiled' if fast else 'plain':8s} "
-                  f"{rows[-1]['wall']:8.2f} s  {rows[-1]['runs_per_s']:8.2f} runs/s",
-                  file=sys.stderr, flush=True)
+            if min_batch > 1 and n > 10:
+                continue  # single runs cost n times one run: two sizes say it
+            rows.append(measure(model, n, horizon, fast, min_batch=min_batch))
+            print(f"batch {n:5d} {rows[-1]['path']:32s} {rows[-1]['wall']:8.2f} s  "
+                  f"{rows[-1]['runs_per_s']:8.2f} runs/s", file=sys.stderr, flush=True)
     return {"horizon": horizon, "dt": 2e-3, "rows": rows}
 
 
@@ -86,8 +94,11 @@ def render(d: dict[str, Any]) -> list[str]:
         "failed | blocks looped |".replace("{h:g}", f"{h:g}"),
         "|---|---|---|---|---|---|---|",
     ]
+    labels = {"compiled": "compiled (one plan, variants in turn)",
+              "plain-batched": "plain, batched",
+              "plain, one by one (small batch)": "plain, single runs one by one"}
     for r in d["rows"]:
-        path = "compiled (one plan, variants in turn)" if r["fast"] else "plain, batched"
+        path = labels.get(r["path"], r["path"])
         out.append(f"| {r['n']} | {path} | {r['wall']:.2f} s | {r['runs_per_s']:.2f} | "
                    f"{r['runs_per_s_300s']:.3f} | {r['failed']} | "
                    f"{', '.join(r['looped']) or '–'} |")

@@ -299,6 +299,13 @@ def _profile(d: dict[str, Any]) -> list[str]:
 
 
 # -- the document ---------------------------------------------------------------------------------
+def batch_render(d: dict[str, Any]) -> list[str]:
+    """Part (e), rendered by its own module."""
+    from bench import batch_bench
+
+    return batch_bench.render(d)
+
+
 def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
     """The whole RESULTS.md."""
     peers = m.get("peer_envs", {})
@@ -341,7 +348,8 @@ def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
     sections = [("tdndo", "## (a) The td-ndo loop", _tdndo),
                 ("ahv", "## (b) The AHV main job", _ahv),
                 ("scaling", "## (c) How cost grows", _scaling),
-                ("profile", "## (d) Where the main job's time goes", _profile)]
+                ("profile", "## (d) Where the main job's time goes", _profile),
+                ("batch", "## (e) Batches: runs per second", batch_render)]
     for key, title, fn in sections:
         d = parts.get(key)
         out += ["", title, ""]

@@ -7,8 +7,9 @@ Run from the repository root with blocksim's environment::
                                              # writes bench/_out/quick/, not RESULTS.md)
     python bench/run_all.py --skip-peers     # blocksim and the floors only
     python bench/run_all.py --report-only    # RESULTS.md again from bench/_out/*.json
-    python bench/run_all.py --only tdndo     # one part (tdndo, ahv, scaling, profile) or entry
-                                             # (blocksim, floors, pathsim, bdsim, control, simupy)
+    python bench/run_all.py --only tdndo     # one part (tdndo, ahv, scaling, profile, batch)
+                                             # or entry (blocksim, floors, pathsim, bdsim,
+                                             # control, simupy)
 
 It writes ``bench/_out/<part>.json`` and ``bench/RESULTS.md`` (tables, machine, versions).
 The peers run in their own virtual environments, created on first use (``bench/envs.py``),
@@ -35,6 +36,9 @@ Parts:
     a subprocess, 3 times, split into phases (start-up and model build, simulations, metrics,
     npz, CSV, figures, summary); then cProfile of 30 s of one Lambda run on the plain path
     (functions with the most own time, and own time per source file).
+(e) ``batch`` — runs/s of the Figure 1 loop in batches of 1, 10, 100 and 1000 variants
+    (``bench/batch_bench.py``: ``blocksim.batch.simulate_batch``, RK4 dt = 2e-3, a 20 s
+    horizon), on the batched plain path and on the compiled path.
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # run from a checkout: ``python bench/run_all.py``
 
 import blocksim as bs  # noqa: E402
-from bench import envs, floors, report, tdndo  # noqa: E402
+from bench import batch_bench, envs, floors, report, tdndo  # noqa: E402
 from blocksim.io import DiagramFile  # noqa: E402
 
 BENCH = ROOT / "bench"
@@ -73,7 +77,7 @@ AHV_TOML = ROOT / "diagrams" / "fig1_ahv_dsc_ndo.toml"
 SLOW_S = 60.0
 FAST_RUNS = 5
 
-PARTS = ("tdndo", "ahv", "scaling", "profile")
+PARTS = ("tdndo", "ahv", "scaling", "profile", "batch")
 #: Address-space cap of the fast-path compilations of part (c), bytes.
 MEMORY_CAP = 8 << 30
 PEERS = {  # entry -> (script, environment)
@@ -631,6 +635,9 @@ def main(argv: list[str] | None = None) -> int:
                                         (1.0, 10.0, 100.0) if args.quick
                                         else (10.0, 100.0, 1000.0),
                                         compile_budget=120.0 if args.quick else 300.0),
+        "batch": lambda: batch_bench.part_batch(2.0 if args.quick else 20.0,
+                                                (1, 10, 100) if args.quick
+                                                else batch_bench.SIZES),
         "profile": lambda: part_profile(2.0 if args.quick else 30.0,
                                         job_t_end=5.0 if args.quick else None,
                                         job_runs=1 if args.quick else 3),
