@@ -186,6 +186,25 @@ class CompiledModel:
         return {k for k, call in enumerate(self.calls)
                 if any(("out", call.leaf, p) in needed_ports for p in call.ports)}
 
+    def output_kernel(self, call: Call) -> tuple[Callable[..., Any], bool, bool]:
+        """The kernel a schedule entry calls, as ``(fn, into, subset)``.
+
+        ``subset``: ``fn`` is the block's cheaper kernel returning only ``call.ports``,
+        concatenated (:meth:`Block.output_function_for`); ``into``: ``fn`` writes all of the
+        block's outputs into its last argument (:attr:`Block.outputs_into`); neither: ``fn``
+        returns all of them. Every plan (plain, inlined, batched, compiled) asks here.
+        """
+        li = call.leaf
+        blk = self.blocks[li]
+        if call.ports != tuple(blk.output_ports):
+            part = blk.output_function_for(call.ports)
+            if part is not None:
+                return part, False, True
+        into = self._out_into[li]
+        if into is not None:
+            return into, True, False
+        return self._out_fns[li], False, False
+
     def _generate(self) -> None:
         """Write and compile the plain path: ``outputs(t, X)`` and ``rhs(t, X, dX)``.
 
@@ -262,10 +281,8 @@ class CompiledModel:
             blk = self.blocks[li]
             full = tuple(blk.output_ports)
             reads = any(blk.reads(p) for p in call.ports)
-            part = blk.output_function_for(call.ports) if call.ports != full else None
-            into = self._out_into[li] if part is None else None
-            fn = part or into or self._out_fns[li]
-            subset = part is not None
+            fn, is_into, subset = self.output_kernel(call)
+            into = fn if is_into else None
             env[f"f{k}"] = fn
             args = f"t, {x_expr(li)}, {u_expr(li, reads)}, {p_expr(li)}"
             lines = []
@@ -492,10 +509,9 @@ class CompiledModel:
                         sig[base + j] = R(f"s{base + j}", atom=True)
                     continue
                 # Ports evaluated in groups: the ordinary call, as in _generate.
-                part = blk.output_function_for(call.ports)
-                into = self._out_into[li] if part is None else None
-                env[f"f{k}"] = part or into or self._out_fns[li]
-                if into is not None:
+                fn, is_into, subset = self.output_kernel(call)
+                env[f"f{k}"] = fn
+                if is_into:
                     env[f"B{li}"] = [0.0] * n_out if scalar[li] else np.zeros(n_out)
                     lines.append(f"    f{k}({arg_src}, B{li})")
                     expr = f"B{li}"
@@ -505,7 +521,7 @@ class CompiledModel:
                 j = 0
                 for p in call.ports:
                     o, m = self.out_offset[(li, p)], blk.output_ports[p].size
-                    src = j if part is not None else o - base
+                    src = j if subset else o - base
                     if m == 1:
                         v = f"{expr}[{src}]" if scalar[li] else f"float({expr}[{src}])"
                         lines.append(f"    s{o} = {v}")

@@ -163,18 +163,15 @@ class BatchPlan:
             blk = m.blocks[li]
             full = tuple(blk.output_ports)
             reads = any(blk.reads(p) for p in call.ports)
-            part = blk.output_function_for(call.ports) if call.ports != full else None
-            into_fn = m._out_into[li] if part is None else None
-            fn = part or into_fn or m._out_fns[li]
+            fn, into, subset = m.output_kernel(call)
             base = m.leaf_out[li].start
             n_full = m.leaf_out[li].stop - base
-            n_out = (sum(blk.output_ports[p].size for p in call.ports) if part is not None
-                     else n_full)
+            n_out = sum(blk.output_ports[p].size for p in call.ports) if subset else n_full
             args = f"t, {x_expr(li)}, {u_expr(li, reads)}"
             whole = call.ports == full
             target = f"Y[{base}:{base + n_full}]" if whole else ""
-            lines, held = call_lines(fn, li, into_fn is not None, n_out,
-                                     f"{m.leaves[li]}.outputs", args, target, f"o{k}")
+            lines, held = call_lines(fn, li, into, n_out, f"{m.leaves[li]}.outputs", args,
+                                     target, f"o{k}")
             if held:
                 if whole:
                     if held == "_r":
@@ -185,7 +182,7 @@ class BatchPlan:
                     j = 0
                     for p in call.ports:
                         o, size = m.out_offset[(li, p)], blk.output_ports[p].size
-                        src = j if part is not None else o - base
+                        src = j if subset else o - base
                         lines.append(f"    st(Y, {o}, {held}[{src}:{src + size}])")
                         j += size
             out_lines += lines
