@@ -53,8 +53,8 @@ from ..solvers import (
 from .plan import BatchPlan
 
 #: Plain-path batches smaller than this run one by one (see ``simulate_batch(min_batch=)``):
-#: on the Figure 1 loop a variant costs about as much on the single plan as 16 variants on
-#: the batched one (bench/RESULTS.md, part (e)).
+#: on the Figure 1 loop the batched plan overtakes single runs at about 11 variants (a batch
+#: of 16 costs 0.22 s per variant per simulated 2 s, a single run 0.31 s); 16 leaves a margin.
 MIN_BATCH = 16
 #: ``on_variant(j, result, error)``: variant ``j`` is done (``error`` is None if it ran).
 OnVariant = Callable[[int, SimulationResult | None, SimulationError | None], None]
