@@ -31,7 +31,17 @@ from .rk45 import rk45_source
 #: Bumped when the generated code changes meaning (part of the cache key).
 #: 2: the compiled RK45 loop (blocksim.fast.rk45) is part of every module.
 #: 3: rhs_finite compiled on first use; the RK45 loop's helpers inlined.
-CODEGEN_VERSION = 3
+#: 4: large right-hand sides and outputs split into part functions (CHUNK_LINES); small
+#:    kernels inlined by LLVM (forceinline), not at numba's IR level.
+CODEGEN_VERSION = 4
+
+#: Generated lines per function. numba types and LLVM optimises each function as a whole, at a
+#: cost that grows faster than its size (the 100-block chain's single right-hand side took
+#: 38 s, the 1000-block one exhausted 24 GB), so a larger rhs or outputs becomes a sequence of
+#: part functions of about this many lines, called in order: compile time and memory then
+#: grow linearly with the diagram. Every signal already lives in W, so nothing is passed
+#: between parts; one call per part costs nanoseconds. Smaller diagrams keep one function.
+CHUNK_LINES = 400
 
 # Explicit signatures: rhs and outputs are compiled (or loaded from the cache) when the module
 # is imported, the loops and rhs_finite when a run first needs them (FastPlan.prepare_*), with
@@ -294,19 +304,40 @@ def generate(model: Any) -> Generated:
             src.append(line)
             line_leaf[len(src)] = li
 
-    src += ["", f'@njit("{SIG_RHS}", cache=True)', "def rhs(t, X, dX, P, W):",
-            '    """dX = x\'(t, X): the calls that reach a state derivative, then the '
-            'derivatives."""']
-    for k in sorted(needed):
-        emit(per_call[k], calls[k].leaf)
-    for li, chunk in zip(model.stateful, per_state, strict=True):
-        emit(chunk, li)
-    src.append("    return")
-    src += ["", "", f'@njit("{SIG_OUTPUTS}", cache=True)', "def outputs(t, X, P, W):",
-            '    """Every output into W[:NY] (for logging)."""']
-    for k, chunk in enumerate(per_call):
-        emit(chunk, calls[k].leaf)
-    src.append("    return")
+    def function(name: str, sig: str, args: str, doc: str,
+                 items: list[tuple[list[str], int]]) -> None:
+        # One function, or for a large diagram a sequence of part functions called in order
+        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size.
+        groups: list[list[tuple[list[str], int]]] = [[]]
+        size = 0
+        for item in items:
+            if groups[-1] and size + len(item[0]) > CHUNK_LINES:
+                groups.append([])
+                size = 0
+            groups[-1].append(item)
+            size += len(item[0])
+        if len(groups) > 1:
+            for g, group in enumerate(groups):
+                src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {name}_{g}({args}):",
+                            f'    """Part {g} of {name}."""'])
+                for lines, li in group:
+                    emit(lines, li)
+                src.append("    return")
+        src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {name}({args}):",
+                    f'    """{doc}"""'])
+        if len(groups) > 1:
+            src.extend(f"    {name}_{g}({args})" for g in range(len(groups)))
+        else:
+            for lines, li in groups[0]:
+                emit(lines, li)
+        src.append("    return")
+
+    function("rhs", SIG_RHS, "t, X, dX, P, W",
+             "dX = x'(t, X): the calls that reach a state derivative, then the derivatives.",
+             [(per_call[k], calls[k].leaf) for k in sorted(needed)]
+             + list(zip(per_state, model.stateful, strict=True)))
+    function("outputs", SIG_OUTPUTS, "t, X, P, W", "Every output into W[:NY] (for logging).",
+             [(per_call[k], calls[k].leaf) for k in range(len(calls))])
     source = "\n".join(src) + "\n" + _LOOP + rk45_source()
     return Generated(source, kernels, n_work, line_leaf)
 

@@ -155,7 +155,7 @@ class Converter:
         _code_digest(fn.__code__, h)
         small = len(fn.__code__.co_code) <= INLINE_MAX_BYTECODE
         self._parts.append(f"function {fn.__module__}.{fn.__qualname__} {h.hexdigest()} "
-                           f"{_value_digest(fn.__defaults__)} inline={small}")
+                           f"{_value_digest(fn.__defaults__)} inline={small} (llvm)")
         old_globals = fn.__globals__
         new_globals = dict(old_globals)
         new_globals.setdefault("__builtins__", builtins)
@@ -166,11 +166,18 @@ class Converter:
         new.__qualname__ = fn.__qualname__
         new.__kwdefaults__ = fn.__kwdefaults__
         new.__module__ = fn.__module__ if fn.__module__ in sys.modules else _FALLBACK_MODULE
-        # Small functions are inlined into the generated right-hand side at numba's IR level:
-        # LLVM alone leaves most in-place kernels as calls, with their views' bookkeeping;
-        # inlined, a Sum of two scalars is one addition. Large ones (the generated AHV
-        # equations) stay calls: inlining them would cost compile time and gain nothing.
-        disp = self._njit(new, inline="always" if small else "never")
+        # Small functions are inlined into the generated right-hand side: left to its own
+        # judgement LLVM keeps most in-place kernels as calls, with their views' bookkeeping;
+        # inlined, a Sum of two scalars is one addition. They are compiled once each and
+        # marked alwaysinline for LLVM (forceinline), not inlined at numba's IR level, which
+        # copies and re-processes the callee's IR at every call site (~0.1 s each: the
+        # 100-block chain took 37 s to compile that way, 12 s this way, at the same speed).
+        # Large ones (the generated AHV equations) stay calls: inlining them would cost
+        # compile time and gain nothing.
+        if small:
+            disp = self._njit(new, inline="never", forceinline=True)
+        else:
+            disp = self._njit(new, inline="never")
         # Registered before the references are resolved: a helper may refer back to this
         # function (Plant._xdot and Plant._true_params through the class).
         self._memo[id(fn)] = disp
