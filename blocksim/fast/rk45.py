@@ -1,8 +1,8 @@
 """scipy's RK45 (Dormand–Prince 5(4)) compiled into the generated module, and its Python driver.
 
 The AHV main job takes ~27 000 RK45 steps per 300 s run; through ``scipy.integrate.RK45`` each
-step costs ~100 µs of Python (array temporaries, method calls, the dense-output object) around
-six compiled right-hand-side calls of 1-2 µs. :data:`RK45_SOURCE` is that solver written for
+step costs ~80 µs of Python (array temporaries, method calls, the dense-output object) around
+six compiled right-hand-side calls of 1-5 µs. :func:`rk45_source` is that solver written for
 numba and appended to every generated module (it calls the module's ``rhs`` and ``outputs``),
 and :func:`integrate_rk45` drives it piece by piece exactly as
 :func:`blocksim.solvers.integrate_adaptive` drives scipy's solver:
