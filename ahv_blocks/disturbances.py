@@ -20,8 +20,6 @@ TABLE2_FREQ = [[0.04, 0.0], [0.02, 0.0], [0.04, 0.02], [0.02, 0.0], [0.04, 0.0],
                [0.04, 0.02]]
 TABLE2_PHASE = [[_S, 0.0], [_C, 0.0], [_S, _C], [_S, 0.0], [_C, 0.0], [_S, _C], [_S, _S]]
 # Outputs before the switch-on (copied into place in one slice assignment).
-_ZEROS7 = (0.0,) * 7
-_ZEROS17 = (0.0,) * 17
 
 
 class ChannelDisturbance(Block):
@@ -50,7 +48,10 @@ class ChannelDisturbance(Block):
     @staticmethod
     def outputs_into(t, x, u, p, y):
         if t < p[0]:
-            y[0:7] = _ZEROS7  # one slice copy, on a list as on an array
+            # Element by element: compiled, a slice assignment from a tuple costs about a
+            # second of compile time; on the plain path the inliner unrolls the loop.
+            for i in range(7):
+                y[i] = 0.0
             return
         for i in range(7):
             acc = 0.0
@@ -87,7 +88,8 @@ class UncertaintySchedule(Block):
     @staticmethod
     def outputs_into(t, x, u, p, y):
         if t < p[2]:
-            y[0:17] = _ZEROS17
+            for i in range(17):
+                y[i] = 0.0
             return
         a = p[0] * 0.01 * math.sin(p[1] * t + p[3])
         for i in range(17):

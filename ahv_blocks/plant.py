@@ -106,8 +106,8 @@ class Plant(Block):
     scalar_kernel = True
 
     # Scalar style (indexing, loops, the generated scalar kernels): lists of Python floats on
-    # the plain path, arrays elsewhere; numpy only for the 7x7 solve of the channel-level
-    # disturbance, and only while a disturbance acts.
+    # the plain path, arrays elsewhere; the 7x7 solve of the channel-level disturbance is
+    # scalar code too (model.solve_small), run only while a disturbance acts.
     @staticmethod
     def _true_params(u, p):
         """Flat true parameter list: p0 (1 + delta) for the uncertain ones."""

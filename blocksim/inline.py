@@ -22,7 +22,7 @@ slices of ``x``, ``u``, ``p``, ``y`` and of global tuples, and a final ``return`
 tuple (or of ``x``, ``u``, ``p`` or a slice of them).
 
 Globals that are numbers, or tuples of numbers, are read once, at build time (module
-constants such as ``_ZEROS7``); other globals (functions, modules) are bound as objects.
+constants such as a tuple of zeros); other globals (functions, modules) are bound as objects.
 """
 
 from __future__ import annotations

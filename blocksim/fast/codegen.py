@@ -221,8 +221,8 @@ def generate(model: Any) -> Generated:
         blk = blocks[li]
         full = tuple(blk.output_ports)
         reads = any(blk.reads(p) for p in call.ports)
-        part = blk.output_function_for(call.ports) if call.ports != full else None
-        into = model._out_into[li] if part is None else None
+        fn, is_into, subset = model.output_kernel(call)
+        into = fn if is_into else None
         base = model.leaf_out[li].start
         n_out = model.leaf_out[li].stop - base
         lines = [f"    # {model.leaves[li]} ({blk.type_name}) -> {', '.join(call.ports)}"]
@@ -242,19 +242,18 @@ def generate(model: Any) -> Generated:
                     for j in range(m):
                         lines.append(f"    W[{o + j}] = W[{s + o - base + j}]")
             return lines
-        fn = part or model._out_fns[li]
         name = kernel_name(fn, li, "outputs", False)
         lines.append(f"    _r = {name}({args})")
         if call.ports == full:
             copy_result(lines, "W", base, "_r", 0, n_out, n_out)
             return lines
-        total = sum(blk.output_ports[p].size for p in call.ports) if part else n_out
+        total = sum(blk.output_ports[p].size for p in call.ports) if subset else n_out
         lines.append(f"    if len(_r) != {total}:")
         lines.append("        raise LayoutError()")
         j = 0
         for p in call.ports:
             o, m = model.out_offset[(li, p)], blk.output_ports[p].size
-            src = j if part else o - base
+            src = j if subset else o - base
             for e in range(m):
                 lines.append(f"    W[{o + e}] = _r[{src + e}]")
             j += m

@@ -125,13 +125,12 @@ def _rejected(model: Any, gen: Generated, namespace: dict[str, Any],
 
 
 def _subset_kernels(model: Any, li: int) -> list[Any]:
-    blk = model.blocks[li]
-    full = tuple(blk.output_ports)
+    """The cheaper per-port-group kernels the schedule calls for leaf ``li``."""
     out = []
     for call in model.calls:
-        if call.leaf == li and call.ports != full:
-            fn = blk.output_function_for(call.ports)
-            if fn is not None:
+        if call.leaf == li:
+            fn, _, subset = model.output_kernel(call)
+            if subset:
                 out.append(fn)
     return out
 
