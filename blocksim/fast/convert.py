@@ -90,7 +90,9 @@ class Converter:
     compiled once.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, ir_inline: bool = False) -> None:
+        """``ir_inline``: inline small kernels at numba's IR level (fastest code, compile
+        time per call site) rather than marking them for LLVM (see :meth:`_function`)."""
         import numba
         from numba.core.dispatcher import Dispatcher
 
@@ -98,7 +100,8 @@ class Converter:
         self._dispatcher = Dispatcher
         self._memo: dict[int, Any] = {}
         self._pinned: list[Any] = []  # originals stay alive, so their ids stay unique
-        self._parts: list[str] = []
+        self._parts: list[str] = [f"ir_inline={ir_inline}"]
+        self._ir_inline = ir_inline
 
     # -- public -----------------------------------------------------------------------------
     def kernel(self, fn: Callable[..., Any], where: str) -> Any:
@@ -173,8 +176,12 @@ class Converter:
         # copies and re-processes the callee's IR at every call site (~0.1 s each: the
         # 100-block chain took 37 s to compile that way, 12 s this way, at the same speed).
         # Large ones (the generated AHV equations) stay calls: inlining them would cost
-        # compile time and gain nothing.
-        if small:
+        # compile time and gain nothing. A small plan (few call sites) still gets numba's IR
+        # inlining: its code runs faster (the td-ndo loop 0.17 s -> 0.14 s per 300 s, LLVM
+        # leaves some views' bookkeeping) and the compile cost is a few seconds at most.
+        if small and self._ir_inline:
+            disp = self._njit(new, inline="always")
+        elif small:
             disp = self._njit(new, inline="never", forceinline=True)
         else:
             disp = self._njit(new, inline="never")

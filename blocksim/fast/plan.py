@@ -24,6 +24,12 @@ from .rk45 import integrate_rk45 as _integrate_rk45
 CHUNK_STEPS = 20_000
 
 
+#: Plans with at most this many kernel calls (outputs and derivatives) inline their small
+#: kernels at numba's IR level, which costs about 0.1 s of compile per call site and gives
+#: the fastest code; larger plans leave the inlining to LLVM (blocksim.fast.convert).
+IR_INLINE_MAX_CALLS = 40
+
+
 class LayoutError(RuntimeError):
     """A kernel returned a list or array of the wrong length (raised by compiled code)."""
 
@@ -64,7 +70,7 @@ def _build(model: Any) -> FastPlan:
             + " (declared compilable = False: Python code numba cannot compile)", names)
     t0 = _time.perf_counter()
     gen = generate(model)
-    conv = Converter()
+    conv = Converter(ir_inline=len(model.calls) + len(model.stateful) <= IR_INLINE_MAX_CALLS)
     namespace: dict[str, Any] = {}
     for name, ref in gen.kernels.items():
         namespace[name] = conv.kernel(ref.fn, f"{model.leaves[ref.leaf]}.{ref.kind}")
