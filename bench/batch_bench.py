@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -65,6 +66,7 @@ def part_batch(horizon: float = 20.0, sizes: tuple[int, ...] = SIZES) -> dict[st
     """Both paths at every batch size (the compiled one when numba is installed)."""
     from blocksim.fast import numba_available
 
+    load_before = [round(v, 2) for v in os.getloadavg()]
     model = _model()
     rows = []
     paths = [False] + ([True] if numba_available() else [])
@@ -78,7 +80,8 @@ def part_batch(horizon: float = 20.0, sizes: tuple[int, ...] = SIZES) -> dict[st
             rows.append(measure(model, n, horizon, fast, min_batch=min_batch))
             print(f"batch {n:5d} {rows[-1]['path']:32s} {rows[-1]['wall']:8.2f} s  "
                   f"{rows[-1]['runs_per_s']:8.2f} runs/s", file=sys.stderr, flush=True)
-    return {"horizon": horizon, "dt": 2e-3, "rows": rows}
+    return {"horizon": horizon, "dt": 2e-3, "rows": rows, "load_before": load_before,
+            "load_after": [round(v, 2) for v in os.getloadavg()]}
 
 
 def render(d: dict[str, Any]) -> list[str]:
