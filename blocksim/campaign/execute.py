@@ -266,7 +266,7 @@ def run_chunk(spec: ChunkSpec, cases: Sequence[Case],
     for group in groups.values():
         t0 = time.perf_counter()
         try:
-            model = spec.build(group[0].overrides)
+            model = _model_for(spec, group[0].overrides)
         except Exception as e:  # noqa: BLE001 - the diagram refuses these values: each case
             for case in group:
                 record(failed_case(spec, case, e, None, time.perf_counter() - t0))
@@ -275,6 +275,29 @@ def run_chunk(spec: ChunkSpec, cases: Sequence[Case],
         for k in range(0, len(group), limit):
             _run_batch(spec, model, group[k:k + limit], record)
     return [done[c.index] for c in cases]
+
+
+#: Models a worker process keeps between chunks: (diagram path and text, parameter set,
+#: values) -> model. A worker runs many chunks of one campaign; building the model (and
+#: attaching its compiled plan) again for each costs a few tenths of a second per chunk.
+_MODELS: dict[tuple[str, str, str | None, str], CompiledModel] = {}
+_MODELS_KEPT = 4
+
+
+def _model_for(spec: ChunkSpec, overrides: Mapping[str, Any]) -> CompiledModel:
+    """The compiled model of ``spec`` with ``overrides``, built once per worker process.
+
+    Reusing it is safe: every run and metric evaluation restores the model's parameters.
+    """
+    values = {**spec.overrides, **overrides}
+    key = (spec.diagram_path, spec.diagram_text, spec.param_set, repr(sorted(values.items())))
+    model = _MODELS.get(key)
+    if model is None:
+        model = spec.build(overrides)
+        if len(_MODELS) >= _MODELS_KEPT:
+            _MODELS.pop(next(iter(_MODELS)))  # the oldest: cases come in generation order
+        _MODELS[key] = model
+    return model
 
 
 def _run_batch(spec: ChunkSpec, model: CompiledModel, batch: Sequence[Case],
