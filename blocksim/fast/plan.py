@@ -223,7 +223,21 @@ class FastPlan:
         self._outputs(t, np.ascontiguousarray(x, dtype=np.float64), self.model.P, self.W)
         return self.Y
 
-    # -- the fixed-step loop -------------------------------------------------------------------
+    # -- the compiled loops (fixed step, RK45) ---------------------------------------------------
+    def _prepare(self, attr: str, signature: str, what: str) -> float:
+        """Compile (or load) the module's loop ``attr`` now; the seconds it took."""
+        t0 = _time.perf_counter()
+        loop = getattr(self._mod, attr)
+        try:
+            loop.compile(signature)
+        except Exception as exc:  # the loop is the same code for every diagram: unexpected
+            raise FastPathError(f"{self.model.name}: numba cannot compile the {what}: "
+                                f"{_first_line(exc)}") from exc
+        dt = _time.perf_counter() - t0
+        self.info["loop_compile_s"] = dt
+        self.info["loop_cache"] = "hit" if sum(loop.stats.cache_hits.values()) else "miss"
+        return dt
+
     def prepare_loop(self) -> float:
         """Compile (or load) the fixed-step loop now; returns the seconds it took.
 
@@ -232,20 +246,10 @@ class FastPlan:
         """
         if self._loop_ready:
             return 0.0
-        t0 = _time.perf_counter()
-        try:
-            self._mod.integrate.compile(SIG_INTEGRATE)
-        except Exception as exc:  # the loop is the same code for every diagram: unexpected
-            raise FastPathError(f"{self.model.name}: numba cannot compile the fixed-step "
-                                f"loop: {_first_line(exc)}") from exc
+        dt = self._prepare("integrate", SIG_INTEGRATE, "fixed-step loop")
         self._loop_ready = True
-        dt = _time.perf_counter() - t0
-        self.info["loop_compile_s"] = dt
-        self.info["loop_cache"] = ("hit" if sum(self._mod.integrate.stats.cache_hits.values())
-                                   else "miss")
         return dt
 
-    # -- the compiled RK45 loop -----------------------------------------------------------------
     def prepare_rk45(self) -> float:
         """Compile (or load) the compiled RK45 loop now; returns the seconds it took.
 
@@ -254,17 +258,8 @@ class FastPlan:
         """
         if self._rk45_ready:
             return 0.0
-        t0 = _time.perf_counter()
-        try:
-            self._mod.rk45.compile(SIG_RK45)
-        except Exception as exc:  # the loop is the same code for every diagram: unexpected
-            raise FastPathError(f"{self.model.name}: numba cannot compile the RK45 loop: "
-                                f"{_first_line(exc)}") from exc
+        dt = self._prepare("rk45", SIG_RK45, "RK45 loop")
         self._rk45_ready = True
-        dt = _time.perf_counter() - t0
-        self.info["loop_compile_s"] = dt
-        self.info["loop_cache"] = ("hit" if sum(self._mod.rk45.stats.cache_hits.values())
-                                   else "miss")
         return dt
 
     def rk45_applies(self, rtol: float, atol: float, max_step: float) -> bool:
