@@ -26,7 +26,6 @@ import json
 import math
 import os
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ import numpy as np
 
 from ..errors import DiagramError, suggest
 from ..io.errors import DiagramFileError
-from ..io.load import _Ctx, _Lines, read_toml_text
+from ..io.load import _Ctx, _Lines, parse_toml_text, read_toml_text
 from .execute import REDUCTIONS, Case, ChunkSpec, Criterion, MetricSpec, TraceSpec
 from .metrics import get_metric
 
@@ -238,15 +237,7 @@ class Campaign:
     def parse(cls, text: str, *, source: str = "<string>",
               path: str | os.PathLike = "campaign.toml") -> Campaign:
         """Parse campaign-file ``text``; ``path`` locates the diagram file it names."""
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
-            line = int(m.group(1)) if m else None
-            msg = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(e))
-            at = f"line {m.group(1)}, column {m.group(2)}: " if m else ""
-            raise DiagramFileError(f"{source}: {at}TOML syntax error: {msg}", file=source,
-                                   line=line) from None
+        doc = parse_toml_text(text, source)
         return cls(doc, text, source, Path(path))
 
     def error(self, msg: str, path: tuple[str, ...] = (), key: str | None = None

@@ -389,6 +389,19 @@ def read_toml_text(p: Path, source: str, kind: str) -> str:
         raise DiagramFileError(f"{source}: line {line}: not UTF-8 text ({e.reason})",
                                file=source, line=line) from None
 
+def parse_toml_text(text: str, source: str) -> dict[str, Any]:
+    """The TOML document in ``text``; a syntax error is a DiagramFileError naming the line."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
+        line = int(m.group(1)) if m else None
+        msg = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(e))
+        at = f"line {m.group(1)}, column {m.group(2)}: " if m else ""
+        raise DiagramFileError(f"{source}: {at}TOML syntax error: {msg}", file=source,
+                               line=line) from None
+
+
 # -- the file -------------------------------------------------------------------------------------
 class DiagramFile:
     """A parsed, checked diagram file: builds its diagram for any parameter set and overrides.
@@ -426,15 +439,7 @@ class DiagramFile:
     def parse(cls, text: str, *, source: str = "<string>", base_dir: str | os.PathLike = ".",
               path: Path | None = None) -> DiagramFile:
         """Parse diagram-file ``text``; relative subsystem paths are taken from ``base_dir``."""
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
-            line = int(m.group(1)) if m else None
-            msg = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(e))
-            at = f"line {m.group(1)}, column {m.group(2)}: " if m else ""
-            raise DiagramFileError(f"{source}: {at}TOML syntax error: {msg}", file=source,
-                                   line=line) from None
+        doc = parse_toml_text(text, source)
         return cls(doc, text, source, Path(base_dir), path)
 
     def with_solver(self, **changes: Any) -> DiagramFile:
