@@ -1,190 +1,221 @@
-"""Linearisation of a compiled diagram around an operating point, to ``control.StateSpace``.
+"""Linearisation of a compiled diagram at analysis points, to ``control.StateSpace``.
 
-Inputs may be top-level exposed inputs or any block input port (``"plant.u"``): the latter is
-an additive perturbation at that port, like an input perturbation point in Simulink, so a
-closed diagram with no external inputs linearises too. Outputs are any logged signal
-(``"plant.x[4]"``). Derivatives are central differences on the engine's own evaluation.
+Inputs, outputs and loop openings are analysis points (:mod:`blocksim.analysis.points`): any
+signal (``"sat.y"``, ``"plant.x[4]"``), an exposed input (``"r"``) or, as an input or an
+opening, a block input port (``"plant.u"``: that block only). A closed diagram with no
+external inputs linearises too.
+
+The matrices come from the chain rule over the plan with each block's own Jacobian
+(:mod:`blocksim.analysis.jacobian`), central differences for the blocks that declare none;
+``method="differences"`` differentiates the whole diagram numerically instead.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blocksim.analysis.jacobian import point_jacobian
+from blocksim.analysis.points import Points, evaluate_points, resolve_points
 from blocksim.compile import CompiledModel
 from blocksim.errors import DiagramError, suggest
 from blocksim.model.diagram import Diagram
-from blocksim.model.selection import parse_selection
+
+if TYPE_CHECKING:
+    import control
+
+METHODS = ("exact", "differences")
 
 
 @dataclass
 class IOMap:
-    """How a list of input names maps onto perturbations of the model."""
+    """How a list of input names maps onto perturbations: one name per scalar element and
+    the resolved :class:`~blocksim.analysis.points.Points`."""
 
-    names: list[str]  # one per scalar element
-    # (kind, target, element indices): kind "param" (P indices) or "port" (leaf, u indices)
-    parts: list[tuple[str, int, np.ndarray]]
+    names: list[str]
+    points: Points
 
     @property
     def size(self) -> int:
+        """Number of scalar inputs."""
         return len(self.names)
 
 
 def resolve_inputs(model: CompiledModel, inputs: Sequence[str]) -> IOMap:
-    """Resolve input names: exposed inputs or ``block.port[sel]`` input ports."""
-    names: list[str] = []
-    parts: list[tuple[str, int, np.ndarray]] = []
-    for name in inputs:
-        base, sel = name, None
-        if name.endswith("]") and "[" in name:
-            base, _, rest = name.partition("[")
-            sel = rest[:-1]
-        if base in model.inputs:
-            sl, shape = model.param_slices[f"{base}.value"]
-            idx = np.arange(sl.start, sl.stop)
-            kind, target = "param", -1
-        else:
-            blk, _, port = base.rpartition(".")
-            if blk not in model.leaf_index:
-                cands = [*model.inputs, *(f"{model.leaves[i]}.{p}" for i, b in
-                                          enumerate(model.blocks) for p in b.input_ports)]
-                raise DiagramError(f"linearize: unknown input {base!r}" + suggest(base, cands))
-            li = model.leaf_index[blk]
-            if port not in model.leaf_in[li]:
-                raise DiagramError(f"linearize: block {blk!r} has no input port {port!r}"
-                                   + suggest(port, model.leaf_in[li]))
-            s = model.leaf_in[li][port]
-            idx = np.arange(s.start, s.stop)
-            kind, target = "port", li
-        if sel is not None:
-            pick = list(parse_selection(sel, idx.size, f"linearize input {name!r}"))
-            idx = idx[pick]
-            labels = [f"{base}[{j}]" for j in pick]
-        else:
-            labels = [base] if idx.size == 1 else [f"{base}[{j}]" for j in range(idx.size)]
-        names.extend(labels)
-        parts.append((kind, target, idx))
-    return IOMap(names, parts)
+    """Resolve input names (exposed inputs, signals or block input ports)."""
+    pts = resolve_points(model, inputs)
+    return IOMap(pts.input_names, pts)
 
 
 def output_index(model: CompiledModel, outputs: Sequence[str]) -> tuple[np.ndarray, list[str]]:
-    """Signal-vector positions of ``outputs`` and their element names (``x[0]``, ``x[1]``...)."""
-    idx, names = [], []
-    for name in outputs:
-        info = model.signal(name)
-        idx.extend(info.index.tolist())
-        if info.size == 1:
-            names.append(name)
-        else:
-            names.extend(f"{name}[{j}]" for j in range(info.size))
-    return np.array(idx, dtype=np.intp), names
+    """Positions in ``Y`` of ``outputs`` and their element names (``x[0]``, ``x[1]``...)."""
+    pts = resolve_points(model, outputs=outputs)
+    return pts.outputs, list(pts.output_names)
 
 
-def evaluate_io(model: CompiledModel, t: float, x: np.ndarray, du: np.ndarray, iomap: IOMap,
-                P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(Y, dX) with the perturbation ``du`` applied to the mapped inputs."""
-    Pp = P.copy()
-    offsets: dict[int, np.ndarray] = {}
-    k = 0
-    for kind, target, idx in iomap.parts:
-        d = du[k:k + idx.size]
-        k += idx.size
-        if kind == "param":
-            Pp[idx] += d
+def model_of(system: Diagram | CompiledModel) -> CompiledModel:
+    """The compiled model of a diagram (built) or the model itself."""
+    return system.build() if isinstance(system, Diagram) else system
+
+
+def parameter_vector(model: CompiledModel, params: Mapping[str, Any] | None = None,
+                     input_values: Mapping[str, Any] | None = None) -> np.ndarray:
+    """The model's default ``P`` with ``params`` and exposed ``input_values`` applied."""
+    for k in input_values or {}:
+        if k not in model.inputs:
+            raise DiagramError(f"linearize: unknown input {k!r}" + suggest(k, model.inputs))
+    return model.context(params, input_values).P
+
+
+@dataclass(frozen=True)
+class Operating:
+    """Where to linearise: time, state, parameter vector and constant offsets at inputs."""
+
+    t: float
+    x: np.ndarray
+    P: np.ndarray
+    bias_points: Sequence[str] = ()
+    bias: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def operating(model: CompiledModel, op: Any, t: float, params: Mapping[str, Any] | None,
+              input_values: Mapping[str, Any] | None) -> Operating:
+    """Resolve ``op``: a state (full vector or per block), ``None`` (the initial state) or an
+    :class:`~blocksim.analysis.trim.OperatingPoint` (its state, time, parameters and input
+    values)."""
+    if hasattr(op, "x") and hasattr(op, "u") and hasattr(op, "inputs"):
+        merged = {**(getattr(op, "params", None) or {}), **(params or {})}
+        return Operating(float(getattr(op, "t", t)), np.asarray(op.x, dtype=float).copy(),
+                         parameter_vector(model, merged, input_values), tuple(op.inputs),
+                         np.asarray(op.u, dtype=float).reshape(-1))
+    x = (np.asarray(op, dtype=float).reshape(-1).copy() if isinstance(op, np.ndarray)
+         else model.initial_state(op))
+    if x.size != model.n_states:
+        raise DiagramError(f"linearize: the state has {x.size} elements, '{model.name}' has "
+                           f"{model.n_states}")
+    return Operating(float(t), x, parameter_vector(model, params, input_values))
+
+
+def linear_matrices(model: CompiledModel, where: Operating, inputs: Sequence[str] = (),
+                    outputs: Sequence[str] = (), openings: Sequence[str] = (), *,
+                    method: str = "exact", eps: float = 1e-6
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Points,
+                               dict[str, list[str]]]:
+    """``A, B, C, D``, the resolved points and the Jacobian sources at ``where``."""
+    if method not in METHODS:
+        raise DiagramError(f"linearize: method must be one of {METHODS}, got {method!r}")
+    pts = resolve_points(model, [*inputs, *where.bias_points], outputs, openings)
+    m_user = resolve_points(model, inputs).n_inputs
+    d0 = np.zeros(pts.n_inputs)
+    d0[m_user:] = where.bias
+    if method == "exact":
+        A, B, C, D, sources = point_jacobian(model.plan, where.t, where.x, where.P, pts, d=d0,
+                                             eps=eps)
+    else:
+        A, B, C, D = _differences(model, where, pts, d0, eps)
+        sources = {"exact": [], "finite_differences": list(model.leaves)}
+    B, D = B[:, :m_user], D[:, :m_user]
+    pts = Points(pts.inputs[:len(inputs)], pts.outputs, pts.output_names, pts.open_signals,
+                 pts.open_ports)
+    if not all(np.all(np.isfinite(M)) for M in (A, B, C, D)):
+        raise DiagramError(f"linearize: non-finite derivatives at the operating point of "
+                           f"'{model.name}' (check the state and parameters)")
+    return A, B, C, D, pts, sources
+
+
+def _differences(model: CompiledModel, where: Operating, pts: Points, d0: np.ndarray,
+                 eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Central differences of the whole diagram (the reference of the chain rule)."""
+    n, m = model.n_states, pts.n_inputs
+    x0 = where.x
+    Ysrc0, Y0, _ = evaluate_points(model.plan, where.t, x0, where.P, pts, d0)
+    mats = np.zeros((n, n)), np.zeros((n, m)), np.zeros((pts.outputs.size, n)), np.zeros(
+        (pts.outputs.size, m))
+    ref = np.abs(np.concatenate([Y0[pl.index] if pl.kind == "signal" else
+                                 Y0[model.gather[pl.leaf][pl.index]] for pl in pts.inputs])
+                 ) if m else np.zeros(0)
+    for j in range(n + m):
+        h = eps * max(1.0, abs(x0[j]) if j < n else float(ref[j - n]))
+        xp, xm, dp, dm = x0.copy(), x0.copy(), d0.copy(), d0.copy()
+        if j < n:
+            xp[j] += h
+            xm[j] -= h
         else:
-            off = offsets.setdefault(target, np.zeros(model.gather[target].size))
-            off[idx] += d
-    return model.evaluate(t, x, Pp, input_offset=offsets)
+            dp[j - n] += h
+            dm[j - n] -= h
+        Yp, _, fp = evaluate_points(model.plan, where.t, xp, where.P, pts, dp)
+        Ym, _, fm = evaluate_points(model.plan, where.t, xm, where.P, pts, dm)
+        col_f, col_y = (fp - fm) / (2 * h), (Yp[pts.outputs] - Ym[pts.outputs]) / (2 * h)
+        if j < n:
+            mats[0][:, j], mats[2][:, j] = col_f, col_y
+        else:
+            mats[1][:, j - n], mats[3][:, j - n] = col_f, col_y
+    return mats
 
 
 def linearize(
     system: Diagram | CompiledModel,
-    x: Mapping[str, Sequence[float]] | np.ndarray | None = None,
+    x: Any = None,
     *,
     inputs: Sequence[str] = (),
     outputs: Sequence[str] = (),
+    openings: Sequence[str] = (),
     t: float = 0.0,
-    params: Mapping[str, float] | None = None,
-    input_values: Mapping[str, float] | None = None,
+    params: Mapping[str, Any] | None = None,
+    input_values: Mapping[str, Any] | None = None,
+    method: str = "exact",
     eps: float = 1e-6,
     name: str | None = None,
-):
-    """Linearise at state ``x`` (default: the initial state) and return ``control.StateSpace``.
+) -> control.StateSpace:
+    """Linearise at an operating point and return ``control.StateSpace``.
 
     Args:
-        x: operating-point state (full vector or per block ``{"plant": [...]}``), e.g.
-            ``OperatingPoint.x`` from :func:`find_operating_point`.
-        inputs: exposed input names or block input ports (``"plant.u"``, ``"plant.u[1]"``).
-        outputs: signals (``"plant.y"``, ``"plant.x[4]"``).
+        x: the operating point: a state (full vector or per block ``{"plant": [...]}``), an
+            :class:`~blocksim.analysis.trim.OperatingPoint` (its state, time, parameters and
+            input values are used), or ``None`` for the initial state.
+        inputs: analysis-point inputs: exposed inputs, signals (``"sat.y"``: a perturbation
+            added after the block, seen by every reader) or block input ports
+            (``"plant.u"``, ``"plant.u[1]"``: that block only).
+        outputs: signals measured (``"plant.y"``, ``"plant.x[4]"``), as the block computed
+            them (before a perturbation or an opening at the same point).
+        openings: loop openings: signals cut for every reader, or block input ports cut for
+            that block; every other wire stays closed.
         params: parameter values ``{"block.param": v}`` at the operating point.
         input_values: values of exposed inputs at the operating point.
+        method: ``"exact"`` (the chain rule with each block's Jacobian, differences for the
+            blocks without one) or ``"differences"`` (the whole diagram, numerically).
         eps: relative step of the central differences.
 
-    States, inputs and outputs of the returned system carry the diagram's names; in input
-    and output names the '.' is written '_' (``"plant_y"``), as python-control does not
-    allow dots there.
+    The returned system has an attribute ``jacobian_sources``: the blocks differentiated by
+    their own Jacobian (``"exact"``) and numerically (``"finite_differences"``). States keep
+    the diagram's names; in input and output names the '.' is written '_' (``"plant_y"``), as
+    python-control does not allow dots there.
     """
     import control
 
-    model = system.build() if isinstance(system, Diagram) else system
-    P = model.P.copy()
-    for k, v in (params or {}).items():
-        sl, _ = model.param_slices[k]
-        P[sl] = np.asarray(v, dtype=float).reshape(-1)
-    for k, v in (input_values or {}).items():
-        if k not in model.inputs:
-            raise DiagramError(f"linearize: unknown input {k!r}" + suggest(k, model.inputs))
-        sl, _ = model.param_slices[f"{k}.value"]
-        P[sl] = np.asarray(v, dtype=float).reshape(-1)
-    x0 = (np.asarray(x, dtype=float).reshape(-1) if isinstance(x, np.ndarray)
-          else model.initial_state(x))
-    iomap = resolve_inputs(model, inputs)
-    yidx, ynames = output_index(model, outputs)
-    n, m, q = model.n_states, iomap.size, yidx.size
-    zero_u = np.zeros(m)
-    A = np.zeros((n, n))
-    B = np.zeros((n, m))
-    C = np.zeros((q, n))
-    D = np.zeros((q, m))
-    for j in range(n):
-        h = eps * max(1.0, abs(x0[j]))
-        xp, xm = x0.copy(), x0.copy()
-        xp[j] += h
-        xm[j] -= h
-        Yp, dp = evaluate_io(model, t, xp, zero_u, iomap, P)
-        Ym, dm = evaluate_io(model, t, xm, zero_u, iomap, P)
-        A[:, j] = (dp - dm) / (2 * h)
-        C[:, j] = (Yp[yidx] - Ym[yidx]) / (2 * h)
-    Y0, _ = evaluate_io(model, t, x0, zero_u, iomap, P)
-    u_ref = np.abs(Y0[_input_sources(model, iomap)]) if m else np.zeros(0)
-    for j in range(m):
-        h = eps * max(1.0, float(u_ref[j]))
-        up, um = zero_u.copy(), zero_u.copy()
-        up[j] += h
-        um[j] -= h
-        Yp, dp = evaluate_io(model, t, x0, up, iomap, P)
-        Ym, dm = evaluate_io(model, t, x0, um, iomap, P)
-        B[:, j] = (dp - dm) / (2 * h)
-        D[:, j] = (Yp[yidx] - Ym[yidx]) / (2 * h)
-    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(C))
-            and np.all(np.isfinite(D))):
-        raise DiagramError(f"linearize: non-finite derivatives at the operating point of "
-                           f"'{model.name}' (check the state and parameters)")
+    model = model_of(system)
+    where = operating(model, x, t, params, input_values)
+    A, B, C, D, pts, sources = linear_matrices(model, where, inputs, outputs, openings,
+                                               method=method, eps=eps)
     # control.StateSpace (not control.ss, which loses the shape of an empty B or D) so that
     # a diagram linearised with no inputs (or no outputs) still gives a system: its A.
     try:
-        return control.StateSpace(A, B, C, D, states=list(model.state_names),
-                                  inputs=control_labels(iomap.names, "input"),
-                                  outputs=control_labels(ynames, "output"),
+        sys_ = control.StateSpace(A, B, C, D, states=list(model.state_names),
+                                  inputs=control_labels(pts.input_names, "input"),
+                                  outputs=control_labels(list(pts.output_names), "output"),
                                   name=name or model.name)
     except control.ControlDimension as e:
         # python-control 0.10 turns an empty (1, 0) matrix into (0, 0): a one-state system
         # without inputs or outputs cannot be represented there.
         raise DiagramError(
-            f"linearize: python-control cannot represent this {n}-state system with {m} inputs "
-            f"and {q} outputs ({e}); name at least one input port and one output") from None
+            f"linearize: python-control cannot represent this {model.n_states}-state system "
+            f"with {B.shape[1]} inputs and {C.shape[0]} outputs ({e}); name at least one input "
+            "and one output") from None
+    sys_.jacobian_sources = sources
+    return sys_
 
 
 def control_labels(names: Sequence[str], kind: str) -> list[str]:
@@ -202,17 +233,5 @@ def control_labels(names: Sequence[str], kind: str) -> list[str]:
     return labels
 
 
-def _input_sources(model: CompiledModel, iomap: IOMap) -> np.ndarray:
-    """Y indices whose magnitude scales each input's finite-difference step."""
-    out = []
-    for kind, target, idx in iomap.parts:
-        if kind == "param":
-            li = [model.inputs[k] for k in model.inputs
-                  if model.param_slices[f"{k}.value"][0].start <= idx[0]
-                  < model.param_slices[f"{k}.value"][0].stop][0]
-            base = model.leaf_out[li].start
-            start = model.param_slices[f"{model.leaves[li]}.value"][0].start
-            out.extend(base + (i - start) for i in idx)
-        else:
-            out.extend(model.gather[target][idx].tolist())
-    return np.array(out, dtype=np.intp)
+__all__ = ["METHODS", "IOMap", "Operating", "control_labels", "linear_matrices", "linearize",
+           "model_of", "operating", "output_index", "parameter_vector", "resolve_inputs"]

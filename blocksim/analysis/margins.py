@@ -1,0 +1,192 @@
+"""Stability margins and frequency-response figures of a loop transfer, via python-control.
+
+:func:`loop_margins` gives the classical margins of a SISO loop (gain, phase and delay margin
+with their crossover frequencies, from ``control.stability_margins``) and the disk margins
+(``control.disk_margins``, balanced skew); for a MIMO loop the disk margins of the whole loop
+and the largest singular value. :func:`bode_figure`, :func:`nyquist_figure` and
+:func:`sigma_figure` draw with python-control's own plots and save a file.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    """Margins of one loop transfer ``L`` (convention of
+    :func:`~blocksim.analysis.loops.loop_transfer`).
+
+    Attributes:
+        name: the loop's name.
+        gain_margin: factor (``inf`` if none), ``gain_margin_db`` in dB, at ``w_phase``
+            (the phase crossover, rad/s).
+        phase_margin: degrees, at ``w_gain`` (the gain crossover, rad/s).
+        delay_margin: seconds (``phase_margin`` in rad over ``w_gain``).
+        stability_margin: the smallest distance of ``L(jw)`` to -1, at ``w_stability``.
+        disk_margin, disk_gain_margin, disk_phase_margin: the balanced disk margin ``alpha``,
+            the gain range it guarantees (factor, upper side) and the phase (degrees);
+            ``nan`` if python-control has no ``disk_margins``.
+        inputs: the loop's size (1 for SISO).
+    """
+
+    name: str
+    gain_margin: float
+    phase_margin: float
+    delay_margin: float
+    stability_margin: float
+    w_phase: float
+    w_gain: float
+    w_stability: float
+    disk_margin: float
+    disk_gain_margin: float
+    disk_phase_margin: float
+    inputs: int = 1
+
+    @property
+    def gain_margin_db(self) -> float:
+        """The gain margin in dB."""
+        g = self.gain_margin
+        return 20.0 * math.log10(g) if g > 0 and math.isfinite(g) else (
+            math.inf if g == math.inf else math.nan)
+
+    def lines(self) -> list[str]:
+        """The margins in words, one per line."""
+        out = [f"loop {self.name}"]
+        if self.inputs == 1:
+            out += [f"  gain margin   {_num(self.gain_margin)} ({_num(self.gain_margin_db)} dB)"
+                    f" at {_num(self.w_phase)} rad/s (phase crossover)",
+                    f"  phase margin  {_num(self.phase_margin)} deg at {_num(self.w_gain)} "
+                    "rad/s (gain crossover)",
+                    f"  delay margin  {_num(self.delay_margin)} s",
+                    f"  stability margin (min |1 + L|) {_num(self.stability_margin)} at "
+                    f"{_num(self.w_stability)} rad/s"]
+        out.append(f"  disk margin   {_num(self.disk_margin)}: gain within "
+                   f"[{_num(1 / self.disk_gain_margin if self.disk_gain_margin else math.nan)},"
+                   f" {_num(self.disk_gain_margin)}], phase +-{_num(self.disk_phase_margin)} deg"
+                   + ("" if self.inputs == 1 else f" (all {self.inputs} channels at once)"))
+        return out
+
+
+def _num(v: float) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return "inf" if v == math.inf else f"{v:.6g}"
+
+
+def default_omega(L: Any, n: int = 2000) -> np.ndarray:
+    """A log grid of frequencies four decades around the loop's poles and zeros."""
+    import control
+
+    w = np.abs(np.concatenate([np.asarray(control.poles(L)), np.atleast_1d(
+        np.asarray(control.zeros(L)) if L.ninputs == 1 == L.noutputs else [])]))
+    w = w[(w > 0) & np.isfinite(w)]
+    lo, hi = (w.min(), w.max()) if w.size else (1.0, 1.0)
+    return np.logspace(math.log10(lo) - 3, math.log10(hi) + 3, n)
+
+
+def loop_margins(L: Any, name: str | None = None, omega: Sequence[float] | None = None
+                 ) -> LoopMargins:
+    """The margins of loop transfer ``L`` (``control.StateSpace`` or ``TransferFunction``).
+
+    A SISO loop gets ``control.stability_margins`` (gain, phase, stability margin and
+    crossovers; the delay margin from them) and ``control.disk_margins``; a MIMO loop the
+    disk margins only, over ``omega`` (default :func:`default_omega`).
+    """
+    import control
+
+    name = name or getattr(L, "name", "L")
+    w = default_omega(L) if omega is None else np.asarray(omega, dtype=float)
+    siso = L.ninputs == 1 and L.noutputs == 1
+    nan = math.nan
+    gm = pm = sm = wpc = wgc = wms = dm = nan
+    if siso:
+        with warnings.catch_warnings():  # a pole at s = 0 gives nan in python-control's search
+            warnings.simplefilter("ignore", RuntimeWarning)
+            gm, pm, sm, wpc, wgc, wms = (float(v) for v in control.stability_margins(L))
+        dm = (math.radians(pm) / wgc if math.isfinite(pm) and wgc and math.isfinite(wgc)
+              else nan)
+        if dm < 0:  # a negative phase margin: the loop is unstable, no delay is tolerated
+            dm = 0.0
+    dmar, dgm, dpm = nan, nan, nan
+    if hasattr(control, "disk_margins"):
+        dmar, dgm_db, dpm = (float(v) for v in control.disk_margins(L, w, skew=0.0))
+        dgm = 10 ** (dgm_db / 20.0) if math.isfinite(dgm_db) else dgm_db
+    return LoopMargins(name, gm, pm, dm, sm, wpc, wgc, wms, dmar, dgm, dpm, L.ninputs)
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=90)
+    return p
+
+
+def bode_figure(loops: Sequence[Any], path: str | Path, omega: Sequence[float] | None = None,
+                title: str | None = None) -> Path:
+    """A Bode plot of the loops (python-control's ``bode_plot`` with the margins shown for a
+    single SISO loop), saved to ``path``."""
+    import control
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(7, 5.5))
+    w = default_omega(loops[0], 600) if omega is None else omega
+    resp = [control.frequency_response(L, w) for L in loops]
+    siso = len(loops) == 1 and loops[0].ninputs == 1
+    control.bode_plot(resp, display_margins=siso or None, title=title or "",
+                      label=[getattr(L, "name", f"L{k}") for k, L in enumerate(loops)])
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def nyquist_figure(loops: Sequence[Any], path: str | Path,
+                   omega: Sequence[float] | None = None, title: str | None = None) -> Path:
+    """A Nyquist plot of SISO loops (python-control's ``nyquist_plot``), saved to ``path``."""
+    import control
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(6, 5))
+    with warnings.catch_warnings():  # states no input reaches (a logged integral) are dropped
+        warnings.simplefilter("ignore")
+        loops = [control.minreal(L, verbose=False) for L in loops]
+    control.nyquist_plot(list(loops), omega, title=title or "",
+                         label=[getattr(L, "name", f"L{k}") for k, L in enumerate(loops)])
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def sigma_figure(loops: Sequence[Any], path: str | Path, omega: Sequence[float] | None = None,
+                 title: str | None = None) -> Path:
+    """Singular values of MIMO loops (python-control's ``singular_values_plot``)."""
+    import control
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(7, 4))
+    w = default_omega(loops[0], 600) if omega is None else omega
+    control.singular_values_plot(list(loops), w, title=title or "",
+                                 label=[getattr(L, "name", f"L{k}") for k, L in enumerate(loops)])
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+__all__ = ["LoopMargins", "bode_figure", "default_omega", "loop_margins", "nyquist_figure",
+           "sigma_figure"]
