@@ -26,6 +26,8 @@ if TYPE_CHECKING:
     from typing import Any
 
     from blocksim.analysis import OperatingPoint, find_operating_point, linearize
+    from blocksim.analysis.loops import complementary_sensitivity, loop_transfer, sensitivity
+    from blocksim.analysis.margins import loop_margins
     from blocksim.compile import CompiledModel, compile_diagram
     from blocksim.errors import (
         AlgebraicLoopError,
@@ -49,7 +51,10 @@ if TYPE_CHECKING:
 #: ``main``, where a Ctrl-C is an interruption like any other, not a traceback.
 EXPORTS = {
     "OperatingPoint": "blocksim.analysis", "find_operating_point": "blocksim.analysis",
-    "linearize": "blocksim.analysis", "CompiledModel": "blocksim.compile",
+    "linearize": "blocksim.analysis", "loop_transfer": "blocksim.analysis.loops",
+    "sensitivity": "blocksim.analysis.loops",
+    "complementary_sensitivity": "blocksim.analysis.loops",
+    "loop_margins": "blocksim.analysis.margins", "CompiledModel": "blocksim.compile",
     "compile_diagram": "blocksim.compile", "AlgebraicLoopError": "blocksim.errors",
     "BlocksimError": "blocksim.errors", "DiagramError": "blocksim.errors",
     "FastPathError": "blocksim.errors", "FastPathWarning": "blocksim.errors",
@@ -87,5 +92,6 @@ __all__ = [
     "AlgebraicLoopError", "BatchResult", "Block", "BlocksimError", "CompiledModel", "Diagram",
     "DiagramError", "FastPathError", "FastPathWarning", "OperatingPoint", "Port", "RunContext",
     "RunSettings", "SimulationError", "SimulationResult", "compile_diagram",
-    "find_operating_point", "linearize", "simulate", "simulate_batch", "__version__",
+    "complementary_sensitivity", "find_operating_point", "linearize", "loop_margins",
+    "loop_transfer", "sensitivity", "simulate", "simulate_batch", "__version__",
 ]

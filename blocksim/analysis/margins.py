@@ -122,6 +122,29 @@ def loop_margins(L: Any, name: str | None = None, omega: Sequence[float] | None 
     return LoopMargins(name, gm, pm, dm, sm, wpc, wgc, wms, dmar, dgm, dpm, L.ninputs)
 
 
+def connected_part(L: Any) -> Any:
+    """``L`` without the states no input reaches or no output sees, by the structure of
+    ``A, B, C`` (exact: the transfer function is unchanged; no tolerance as in ``minreal``)."""
+    import control
+    import networkx as nx
+
+    A, B, C = (np.asarray(M, dtype=float) for M in (L.A, L.B, L.C))
+    n = A.shape[0]
+    g = nx.DiGraph()
+    g.add_nodes_from(range(n))
+    g.add_edges_from((j, i) for i, j in zip(*np.nonzero(A), strict=True) if i != j)
+    reach = set(np.nonzero(np.any(B != 0, axis=1))[0].tolist())
+    for k in list(reach):
+        reach |= nx.descendants(g, k)
+    seen = set(np.nonzero(np.any(C != 0, axis=0))[0].tolist())
+    for k in list(seen):
+        seen |= nx.ancestors(g, k)
+    keep = sorted(reach & seen)
+    return control.StateSpace(A[np.ix_(keep, keep)], B[keep], C[:, keep], L.D,
+                              inputs=L.input_labels, outputs=L.output_labels,
+                              name=getattr(L, "name", None))
+
+
 def _save(fig: Any, path: str | Path) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -160,9 +183,7 @@ def nyquist_figure(loops: Sequence[Any], path: str | Path,
     import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(6, 5))
-    with warnings.catch_warnings():  # states no input reaches (a logged integral) are dropped
-        warnings.simplefilter("ignore")
-        loops = [control.minreal(L, verbose=False) for L in loops]
+    loops = [connected_part(L) for L in loops]  # e.g. a logged integral's state
     control.nyquist_plot(list(loops), omega, title=title or "",
                          label=[getattr(L, "name", f"L{k}") for k, L in enumerate(loops)])
     out = _save(fig, path)
@@ -188,5 +209,5 @@ def sigma_figure(loops: Sequence[Any], path: str | Path, omega: Sequence[float] 
     return out
 
 
-__all__ = ["LoopMargins", "bode_figure", "default_omega", "loop_margins", "nyquist_figure",
-           "sigma_figure"]
+__all__ = ["LoopMargins", "bode_figure", "connected_part", "default_omega", "loop_margins",
+           "nyquist_figure", "sigma_figure"]

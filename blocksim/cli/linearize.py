@@ -14,16 +14,49 @@ from blocksim.cli.common import EXIT_OK, UsageError, load_spec, overrides_of, sp
 def cmd_linearize(args: argparse.Namespace) -> int:
     """Linearise at an operating point and print A, B, C, D and the poles."""
     from blocksim.analysis import linearize
-    from blocksim.analysis.linearize import output_index, resolve_inputs
-    from blocksim.run.results import SimulationResult
-    from blocksim.run.simulate import simulate
 
     spec = load_spec(args)
     overrides = overrides_of(args)
     model = spec.build(args.param_set, overrides)
     inputs, outputs = split_names(args.inputs or []), split_names(args.outputs or [])
-    if not outputs:
-        raise UsageError("--outputs: name at least one signal (e.g. plant.y)")
+    loops = split_names(getattr(args, "loop", None) or [])
+    if not loops:
+        for flag in ("open", "bode", "nyquist"):
+            if getattr(args, flag, None):
+                raise UsageError(f"--{flag}: needs --loop SIGNAL (the point the loop is "
+                                 "broken at)")
+        if getattr(args, "margins", False):
+            raise UsageError("--margins: needs --loop SIGNAL (the point the loop is broken at)")
+    if not outputs and not loops:
+        raise UsageError("--outputs: name at least one signal (e.g. plant.y), or a loop "
+                         "with --loop SIGNAL")
+    t_op, x, where = operating_point(args, spec, model, overrides)
+    if loops:
+        from blocksim.cli.loops import print_loops
+
+        print_loops(args, spec.name, model, loops, x, t_op, where)
+        if not outputs:
+            return EXIT_OK
+    probe = inputs
+    if not inputs:
+        # python-control cannot hold a system with no inputs: linearise with one input port
+        # perturbed and drop its (irrelevant) B and D columns.
+        ports = [f"{model.leaves[i]}.{p}" for i, b in enumerate(model.blocks)
+                 for p in b.input_ports if b.input_size()]
+        if not ports:
+            raise UsageError("--inputs: the model has no input port to linearise about")
+        probe = ports[:1]
+    sys_ = linearize(model, x, inputs=probe, outputs=outputs, t=t_op)
+    _print_matrices(args, spec.name, model, sys_, inputs, outputs, x, t_op, where)
+    return EXIT_OK
+
+
+def operating_point(args: argparse.Namespace, spec, model,
+                    overrides) -> tuple[float, np.ndarray, str]:
+    """``(t, x, words)`` of the ``--at`` operating point."""
+    from blocksim.run.results import SimulationResult
+    from blocksim.run.simulate import simulate
+
     at = args.at or "initial"
     t_op = 0.0
     x = model.initial_state()
@@ -62,20 +95,17 @@ def cmd_linearize(args: argparse.Namespace) -> int:
         t_op = float(res.t[k])
         x = res.X[k].copy()
         where = f"the state of {p} at t = {t_op:g} s"
-    probe = inputs
-    if not inputs:
-        # python-control cannot hold a system with no inputs: linearise with one input port
-        # perturbed and drop its (irrelevant) B and D columns.
-        ports = [f"{model.leaves[i]}.{p}" for i, b in enumerate(model.blocks)
-                 for p in b.input_ports if b.input_size()]
-        if not ports:
-            raise UsageError("--inputs: the model has no input port to linearise about")
-        probe = ports[:1]
-    sys_ = linearize(model, x, inputs=probe, outputs=outputs, t=t_op)
+    return t_op, x, where
+
+
+def _print_matrices(args: argparse.Namespace, name: str, model, sys_, inputs: list[str],
+                    outputs: list[str], x: np.ndarray, t_op: float, where: str) -> None:
+    from blocksim.analysis.linearize import output_index, resolve_inputs
+
     A, B, C, D = (np.asarray(M, dtype=float) for M in (sys_.A, sys_.B, sys_.C, sys_.D))
     if not inputs:
         B, D = B[:, :0], D[:, :0]
-    print(f"{spec.name}: linearised at {where}: {A.shape[0]} states, {B.shape[1]} inputs, "
+    print(f"{name}: linearised at {where}: {A.shape[0]} states, {B.shape[1]} inputs, "
           f"{C.shape[0]} outputs")
     # Our own names: python-control rewrites dots in signal names.
     snames = list(model.state_names)
@@ -107,7 +137,6 @@ def cmd_linearize(args: argparse.Namespace) -> int:
                      states=np.array(snames), inputs=np.array(inames),
                      outputs=np.array(onames))
         print(f"\nsaved A, B, C, D, poles, x, t and names to {path}")
-    return EXIT_OK
 
 
 def _matrix_text(M: np.ndarray, rows: list[str], cols: list[str]) -> str:

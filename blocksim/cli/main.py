@@ -132,6 +132,15 @@ def build_parser() -> argparse.ArgumentParser:
                          "or 'result.npz[:SECONDS]' (a saved result's state, last sample or "
                          "nearest SECONDS)")
     sp.add_argument("--save", metavar="OUT.npz", help="also save A, B, C, D, poles and names")
+    sp.add_argument("--loop", nargs="+", metavar="SIGNAL", default=[],
+                    help="print the loop transfer L broken at each SIGNAL, one at a time "
+                         "(convention: the loop is u = -L u)")
+    sp.add_argument("--open", nargs="+", metavar="SIGNAL", default=[],
+                    help="with --loop: also open these signals or input ports")
+    sp.add_argument("--margins", action="store_true",
+                    help="with --loop: gain, phase, delay and disk margins with crossovers")
+    sp.add_argument("--bode", metavar="OUT.png", help="with --loop: save a Bode plot")
+    sp.add_argument("--nyquist", metavar="OUT.png", help="with --loop: save a Nyquist plot")
     sp.set_defaults(func=command("linearize", "cmd_linearize"))
 
     sp = sub.add_parser("types", help="list the registered block types and runners",

@@ -224,7 +224,10 @@ def test_linearize(tmp_path, capsys, monkeypatch):
     code, out, err = main(capsys, "linearize", str(SERVO), "--outputs", "motor.y", "--at",
                           "r/result.npz:2.5")
     assert code == 0 and "t = 2.5 s" in out and "B (3 x 0)" in out, err
-    for args in (["--inputs", "ref.y", "--outputs", "motor.y"],
+    # ref.y is an analysis point (a signal perturbed for all its readers); ref.q is nothing.
+    for args in (["--inputs", "ref.q", "--outputs", "motor.y"],
+                 ["--outputs", "motor.y", "--margins"],
+                 ["--loop", "sat.y", "--bode", "out.gif"],
                  ["--outputs", "motor.y", "--at", "yesterday"],
                  ["--outputs", "motor.y", "--at", "r/result.npz:abc"],
                  ["--outputs", "motor.y", "--at", "t=-1"], []):
