@@ -211,21 +211,28 @@ def write_csv(path: str | os.PathLike, cols: Mapping[str, np.ndarray]) -> Path:
     """Write equal-length columns to a CSV file atomically (``%.10g``).
 
     A header line of the names, then one line per sample. The text is the same, byte for
-    byte, as ``np.savetxt(..., delimiter=",", fmt="%.10g")`` writes, but formatted a block of
-    rows per ``%`` operation instead of one row per call: formatting the floats is the
-    cost that remains.
+    byte, as ``np.savetxt(..., delimiter=",", fmt="%.10g")`` writes. Tables of at least
+    ``csvtext.COMPILED_MIN`` values are formatted by the compiled formatter of
+    :mod:`blocksim.run.csvtext` when numba is installed (the same bytes, about a fifth of the
+    time); the others, and every table without numba, a block of rows per ``%`` operation.
     """
+    from blocksim.run import csvtext
+
     path = Path(path)
     names = list(cols)
     data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names]) if names \
         else np.empty((0, 0))
+    compiled = data.size >= csvtext.COMPILED_MIN and csvtext.available()
     row = ",".join(["%.10g"] * len(names)) + "\n"
-    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(",".join(names) + "\n")
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write((",".join(names) + "\n").encode("utf-8"))
         for i in range(0, len(data), CSV_CHUNK_ROWS):
             block = data[i:i + CSV_CHUNK_ROWS]
-            # tolist(): Python floats format faster than numpy scalars.
-            fh.write((row * len(block)) % tuple(block.ravel().tolist()))
+            text = csvtext.format_rows(block) if compiled else None  # None: no numba
+            if text is None:
+                # tolist(): Python floats format faster than numpy scalars.
+                text = ((row * len(block)) % tuple(block.ravel().tolist())).encode("ascii")
+            fh.write(text)
     return path
 
 
