@@ -16,6 +16,7 @@ from typing import Any
 from blocksim.errors import DiagramError, suggest
 from blocksim.files import registry
 from blocksim.files.blocktypes import ParameterError
+from blocksim.files.datafiles import data_files_of
 from blocksim.files.document import IDENT, table_name
 from blocksim.files.errors import DiagramFileError, relocate
 from blocksim.files.kinds import describe_value
@@ -187,7 +188,8 @@ class Builder(SubsystemBuilder):
             raise ctx.error(f"{head}: {e.detail}", bpath, key) from None
         loc, ln = ctx.where(bpath)
         try:
-            obj = bt.create(resolved, f"{loc}: {head}")
+            with data_files_of(f):  # data files (tables, series) by this file's folder rules
+                obj = bt.create(resolved, f"{loc}: {head}")
         except DiagramError as e:
             raise relocate(e, f"{loc}: {head}", file=f.source, line=ln) from None
         if isinstance(obj, Diagram):

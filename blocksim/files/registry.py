@@ -231,26 +231,12 @@ def runners() -> dict[str, RunnerEntry]:
 
 
 def _register_builtins() -> None:
-    from blocksim.library import (
-        LTI,
-        Clock,
-        Constant,
-        Demux,
-        Expression,
-        Gain,
-        Integrator,
-        Mux,
-        Product,
-        Saturation,
-        Step,
-        Sum,
-    )
+    from blocksim.library import FILE_BLOCKS
 
     with _registering_as("blocksim"):
         # Function is deliberately absent: its parameters are Python callables, which a file
         # cannot (and must not) supply.
-        for cls in (Constant, Step, Clock, Sum, Gain, Product, Saturation, Integrator, LTI, Mux,
-                    Demux, Expression):
+        for cls in FILE_BLOCKS:
             register_block_type(cls.__name__, cls)
 
 

@@ -1,0 +1,78 @@
+"""Every block of the catalogue: the plain path equals the compiled path to 1e-12.
+
+All built-in types go into one diagram (one numba compile, which costs seconds), each input
+driven by its own sine of seeded random amplitude, frequency, phase and bias.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import blocksim as bs
+from blocksim.files import registry
+from blocksim.library import Mux, Sine
+
+from ._examples import EXAMPLES
+
+RTOL = 1e-12
+
+
+def builtin_types() -> list[str]:
+    return [n for n, bt in registry.block_types().items() if bt.origin == "blocksim"]
+
+
+def test_every_type_has_an_example():
+    missing = sorted(set(builtin_types()) - set(EXAMPLES))
+    assert not missing, f"add an example to tests/library/_examples.py for: {missing}"
+
+
+def catalogue_diagram(folder, seed: int = 7) -> bs.Diagram:
+    """Every example block, its inputs driven by random sines (vectors through a Mux)."""
+    rng = np.random.default_rng(seed)
+    d = bs.Diagram("catalogue")
+    k = 0
+
+    def source() -> str:
+        nonlocal k
+        k += 1
+        d.add(f"s{k}", Sine(rng.uniform(0.5, 2.0), rng.uniform(0.5, 6.0),
+                            rng.uniform(0, 6.3), rng.uniform(-0.5, 0.5)))
+        return f"s{k}.y"
+
+    for name in builtin_types():
+        block = EXAMPLES[name](folder)
+        d.add(name, block)
+        for pname, port in block.input_ports.items():
+            if name == "Product" and pname == "u2":  # a divisor away from zero
+                d.add("div", Sine(0.5, 1.3, 0.0, 2.0))
+                d.connect(f"div.y -> {name}.{pname}")
+            elif port.size == 1:
+                d.connect(f"{source()} -> {name}.{pname}")
+            else:
+                m = f"mux_{name}_{pname}"
+                d.add(m, Mux([1] * port.size))
+                for j in range(port.size):
+                    d.connect(f"{source()} -> {m}.u{j + 1}")
+                d.connect(f"{m}.y -> {name}.{pname}")
+    return d
+
+
+@pytest.mark.parametrize("solver", ["rk4"])
+def test_plain_equals_compiled_for_every_block(tmp_path, fast_cache_dir, solver):
+    pytest.importorskip("numba")
+    model = catalogue_diagram(tmp_path).build()
+    kw = {"solver": solver, "dt": 1e-3, "log_dt": 1e-2}
+    fast = bs.simulate(model, 2.0, fast=True, **kw)
+    plain = bs.simulate(model, 2.0, fast=False, **kw)
+    assert fast.meta["fast_path"]["used"] is True
+    assert plain.meta["fast_path"]["used"] is False
+    np.testing.assert_array_equal(fast.t, plain.t)
+    scale = np.maximum(np.max(np.abs(plain.X), axis=0), 1e-300)
+    np.testing.assert_allclose(fast.X / scale, plain.X / scale, rtol=0, atol=RTOL)
+    names = {n.split(".")[0] for n in plain.signals}
+    assert set(builtin_types()) <= names  # every block's outputs were compared
+    for name in plain.signals:
+        a, b = fast[name], plain[name]
+        s = max(float(np.max(np.abs(b))), 1e-300)
+        np.testing.assert_allclose(a / s, b / s, rtol=0, atol=RTOL, err_msg=name)
