@@ -67,7 +67,7 @@ def test_integrals_of_discontinuous_sources_are_exact_thanks_to_breakpoints(solv
         d.connect(f"{name}.y -> i_{name}.u")
     kw = {"rtol": 1e-10, "atol": 1e-12} if solver == "RK45" else {"dt": 0.01}
     res = bs.simulate(d, 1.2, solver=solver, **kw)
-    assert res["i_pulse.y"][-1] == pytest.approx(4 * 0.075 * 2.0, abs=1e-9)  # pulses from 0.1, 0.4, 0.7, 1.0
+    assert res["i_pulse.y"][-1] == pytest.approx(4 * 0.075 * 2.0, abs=1e-9)  # at 0.1, 0.4, 0.7, 1
     assert res["i_ramp.y"][-1] == pytest.approx(1.2 + 0.85 ** 2, abs=1e-9)
     # 0 .. 0.2 at 0; the rise to 1; the fall from 3 to -1; -1 from 0.9 on
     pwl = 0.5 * 0.3 * 1.0 + 0.5 * 0.4 * (3.0 - 1.0) + (-1.0) * 0.3
