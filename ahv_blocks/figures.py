@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -80,68 +81,119 @@ def decimate(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray
     return t[keep], y[keep]
 
 
-def plot_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path,
-                 numbers: list[int] | None = None) -> list[Path]:
-    """Write PNGs of Figures 3-19 for ``runs`` (label -> columns); returns the paths."""
+#: The shared layout of every figure [in]: margins around the axes and the gap between rows.
+#: Fixed margins replace ``tight_layout`` (which lays every figure's text out once more to
+#: measure it, about half of the drawing time); they fit the labels of Figs. 3-19.
+LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.85, 0.15, 0.5, 0.45, 0.3
+
+_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+
+
+def needed_columns(num: int) -> tuple[str, ...]:
+    """The columns of a run that Figure ``num`` draws (``t`` first)."""
+    _stem, _title, series, kind = FIGURES[num]
+    names = ["t"]
+    for col, _name, _unit in series:
+        if kind == "ref":
+            names += [col, f"{col}_ref"]
+        elif kind == "est":
+            names += [col, _EST_OF[col]]
+        elif kind == "ndo":
+            names += [f"dtrue_{col}", f"dhat_{col}"]
+        else:
+            names.append(col)
+    return tuple(dict.fromkeys(names))
+
+
+def figure_rows(num: int) -> int:
+    """The number of axes (rows) of Figure ``num``."""
+    _stem, _title, series, kind = FIGURES[num]
+    return 2 if kind in ("ndo", "est", "ref") else len(series)
+
+
+def new_figure(num: int) -> tuple[Any, np.ndarray]:
+    """An empty Figure ``num`` on an Agg canvas, in the shared layout: ``(fig, axes)``."""
     # The Agg canvas directly, not pyplot: no global backend switch, no figure manager to
     # close, and the same output whatever backend an interactive session has selected.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    nrows = figure_rows(num)
+    height = ROW_IN * nrows
+    fig = Figure(figsize=(WIDTH_IN, height))
+    FigureCanvasAgg(fig)
+    axes_h = (height - TOP_IN - BOTTOM_IN - GAP_IN * (nrows - 1)) / nrows
+    axes = fig.subplots(nrows, 1, sharex=True, squeeze=False, gridspec_kw={
+        "left": LEFT_IN / WIDTH_IN, "right": 1 - RIGHT_IN / WIDTH_IN,
+        "top": 1 - TOP_IN / height, "bottom": BOTTOM_IN / height,
+        "hspace": GAP_IN / axes_h})[:, 0]
+    return fig, axes
+
+
+def add_run(num: int, axes: np.ndarray, index: int, label: str,
+            cols: Mapping[str, np.ndarray]) -> None:
+    """Draw run number ``index`` (``label``, its columns) into Figure ``num``'s axes."""
+    _stem, _title, series, kind = FIGURES[num]
+    c = _COLORS[index % len(_COLORS)]
+
+    def xy(y: str | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return decimate(cols["t"], cols[y] if isinstance(y, str) else y)
+
+    if kind == "ref":
+        col, name, unit = series[0]
+        axes[0].plot(*xy(col), color=c, label=f"{name} ({label})")
+        if index == 0:
+            axes[0].plot(*xy(f"{col}_ref"), "k--", lw=1, label=f"{name}_ref")
+        axes[0].set_ylabel(f"{name} [{unit}]")
+        axes[1].plot(*xy(cols[col] - cols[f"{col}_ref"]), color=c, label=label)
+        axes[1].set_ylabel(f"{name} - {name}_ref [{unit}]")
+    elif kind == "plain":
+        for ax, (col, name, unit) in zip(axes, series, strict=True):
+            ax.plot(*xy(col), color=c, label=f"{name} ({label})")
+            ax.set_ylabel(f"{name} [{unit}]")
+    elif kind == "est":
+        col, name, unit = series[0]
+        axes[0].plot(*xy(col), color=c, label=f"{name} ({label})")
+        axes[0].plot(*xy(_EST_OF[col]), color=c, ls=":", label=f"est-{name}")
+        axes[0].set_ylabel(f"{name} [{unit}]")
+        axes[1].plot(*xy(cols[_EST_OF[col]] - cols[col]), color=c, label=label)
+        axes[1].set_ylabel(f"err-{name} [{unit}]")
+    else:  # ndo
+        lvl = series[0][0]
+        axes[0].plot(*xy(f"dtrue_{lvl}"), color=c, lw=1.2, label=f"d_{lvl}_ref ({label})")
+        axes[0].plot(*xy(f"dhat_{lvl}"), color=c, ls="--", lw=1, label=f"est-d_{lvl}")
+        axes[0].set_ylabel(f"d_{lvl}")
+        axes[1].plot(*xy(cols[f"dhat_{lvl}"] - cols[f"dtrue_{lvl}"]), color=c, label=label)
+        axes[1].set_ylabel(f"err-d_{lvl}")
+
+
+def finish_figure(num: int, fig: Any, axes: np.ndarray, out_dir: Path) -> Path:
+    """Legends, grid and titles of Figure ``num``; write its PNG atomically; its path."""
+    stem, title, _series, _kind = FIGURES[num]
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="x-small", loc="best", ncol=2)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"Fig. {num}. {title}", fontsize=10)
+    path = out_dir / f"{stem}.png"
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=DPI)
+    tmp.replace(path)
+    return path
+
+
+def plot_figures(runs: Mapping[str, Mapping[str, np.ndarray]], out_dir: Path,
+                 numbers: list[int] | None = None) -> list[Path]:
+    """Write PNGs of Figures 3-19 for ``runs`` (label -> columns); returns the paths.
+
+    In this process, one figure after the other; :class:`ahv_blocks.figure_pool.FigurePool`
+    draws the same figures in worker processes while the runs go on.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
-
     for num in numbers or sorted(FIGURES):
-        stem, title, series, kind = FIGURES[num]
-        nrows = 2 if kind in ("ndo", "est") else len(series) if kind == "plain" else 2
-        fig = Figure(figsize=(WIDTH_IN, ROW_IN * nrows))
-        FigureCanvasAgg(fig)
-        axes = fig.subplots(nrows, 1, sharex=True, squeeze=False)[:, 0]
+        fig, axes = new_figure(num)
         for ci, (label, cols) in enumerate(runs.items()):
-            c = colors[ci % len(colors)]
-
-            def xy(y: str | np.ndarray, _c=cols) -> tuple[np.ndarray, np.ndarray]:
-                return decimate(_c["t"], _c[y] if isinstance(y, str) else y)
-
-            if kind == "ref":
-                col, name, unit = series[0]
-                axes[0].plot(*xy(col), color=c, label=f"{name} ({label})")
-                if ci == 0:
-                    axes[0].plot(*xy(f"{col}_ref"), "k--", lw=1, label=f"{name}_ref")
-                axes[0].set_ylabel(f"{name} [{unit}]")
-                axes[1].plot(*xy(cols[col] - cols[f"{col}_ref"]), color=c, label=label)
-                axes[1].set_ylabel(f"{name} - {name}_ref [{unit}]")
-            elif kind == "plain":
-                for ax, (col, name, unit) in zip(axes, series, strict=True):
-                    ax.plot(*xy(col), color=c, label=f"{name} ({label})")
-                    ax.set_ylabel(f"{name} [{unit}]")
-            elif kind == "est":
-                col, name, unit = series[0]
-                axes[0].plot(*xy(col), color=c, label=f"{name} ({label})")
-                axes[0].plot(*xy(_EST_OF[col]), color=c, ls=":", label=f"est-{name}")
-                axes[0].set_ylabel(f"{name} [{unit}]")
-                axes[1].plot(*xy(cols[_EST_OF[col]] - cols[col]), color=c, label=label)
-                axes[1].set_ylabel(f"err-{name} [{unit}]")
-            else:  # ndo
-                lvl = series[0][0]
-                axes[0].plot(*xy(f"dtrue_{lvl}"), color=c, lw=1.2,
-                             label=f"d_{lvl}_ref ({label})")
-                axes[0].plot(*xy(f"dhat_{lvl}"), color=c, ls="--", lw=1,
-                             label=f"est-d_{lvl}")
-                axes[0].set_ylabel(f"d_{lvl}")
-                axes[1].plot(*xy(cols[f"dhat_{lvl}"] - cols[f"dtrue_{lvl}"]), color=c,
-                             label=label)
-                axes[1].set_ylabel(f"err-d_{lvl}")
-        for ax in axes:
-            ax.grid(True, alpha=0.3)
-            ax.legend(fontsize="x-small", loc="best", ncol=2)
-        axes[-1].set_xlabel("t [s]")
-        fig.suptitle(f"Fig. {num}. {title}", fontsize=10)
-        fig.tight_layout()
-        path = out_dir / f"{stem}.png"
-        tmp = path.with_name(f".{path.name}.tmp.png")
-        fig.savefig(tmp, dpi=DPI)
-        tmp.replace(path)
-        paths.append(path)
+            add_run(num, axes, ci, label, cols)
+        paths.append(finish_figure(num, fig, axes, out_dir))
     return paths

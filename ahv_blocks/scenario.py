@@ -8,6 +8,12 @@ three curves per axis), ``summary.json`` and a printed table go to ``<out>/``.
 The column table (:func:`columns`) relies on the block names of the Figure 1 diagram file:
 ``plant``, ``V_ref``, ``h_ref``, ``lin``, ``decouple``, ``sat``, ``truth``, ``dsc_<level>``,
 ``td_<level>``, ``ndo_<level>``.
+
+The outputs stay off the critical path: the figures are drawn by worker processes
+(:class:`ahv_blocks.figure_pool.FigurePool`, started before the first run, each run's lines
+added as it finishes), and each run's ``result.npz`` and ``signals.csv`` are written by a
+background thread (the CSV formatter is compiled and releases the GIL) while the next run
+simulates.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +39,12 @@ from .metrics import check_criteria, scenario_metrics
 VIRTUAL = ("v1", "v2", "h1", "h2", "h3")
 
 #: Wall times [s] of the last :func:`run_scenario` call, by phase ("simulations", "metrics",
-#: "npz", "csv", "figures", "summary"), summed over the Lambda runs. Kept out of
-#: ``summary.json`` (whose content does not depend on how fast the machine is, apart from
-#: the runs' own wall times); ``bench/run_all.py`` part (d) reads it.
+#: "npz", "csv", "figures", "summary"), summed over the Lambda runs: the time the calling
+#: thread spent on each, so "npz" and "csv" are its waits for the background writer and
+#: "figures" its wait for the figure workers after the last run (the work overlapped with
+#: the simulations is not counted again). Kept out of ``summary.json`` (whose content does
+#: not depend on how fast the machine is, apart from the runs' own wall times);
+#: ``bench/run_all.py`` part (d) reads it.
 PHASES: dict[str, float] = {}
 
 
@@ -92,9 +102,18 @@ def run_scenario(
     out_dir = Path(out_dir)
     # Checked (and leftovers of killed runs removed) before anything runs.
     out = OutputFolder(out_dir, owned=SCENARIO_FILES)
-    with out:
-        return _run_into(out, model, lambdas=lambdas, t_end=t_end, solver=solver,
-                         params=params, figures=figures, progress=progress, echo=echo)
+    pool = None
+    if figures:
+        from .figure_pool import FigurePool
+
+        pool = FigurePool()  # the workers import matplotlib while the first run simulates
+    try:
+        with out, ThreadPoolExecutor(max_workers=1, thread_name_prefix="ahv-writer") as io:
+            return _run_into(out, model, lambdas=lambdas, t_end=t_end, solver=solver,
+                             params=params, pool=pool, io=io, progress=progress, echo=echo)
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 #: What :func:`run_scenario` writes into its folder (replaced or dropped by the next call).
@@ -102,11 +121,24 @@ SCENARIO_FILES = ("lambda_*", "figures", "summary.json", "failed.json")
 FAILURE_FILES = ("failed.npz", "failed.json")
 
 
+def _write_run(r: bs.SimulationResult, cols: dict[str, np.ndarray], run_dir: Path
+               ) -> tuple[float, float]:
+    """``result.npz`` and ``signals.csv`` of one run (in the writer thread); their times."""
+    t0 = time.perf_counter()
+    r.save(run_dir / "result.npz")
+    t1 = time.perf_counter()
+    write_csv(run_dir / "signals.csv", cols)
+    return t1 - t0, time.perf_counter() - t1
+
+
 def _run_into(out: OutputFolder, model: bs.CompiledModel, *, lambdas: Iterable[float],
               t_end: float, solver: dict[str, Any], params: Mapping[str, Any] | None,
-              figures: bool, progress: Callable[[str, float], None] | None,
+              pool: Any, io: ThreadPoolExecutor,
+              progress: Callable[[str, float], None] | None,
               echo: Callable[[str], None]) -> dict:
-    """The body of :func:`run_scenario`, writing the new set into ``out.path``."""
+    """The body of :func:`run_scenario`, writing the new set into ``out.path``; ``pool``
+    (a :class:`~ahv_blocks.figure_pool.FigurePool` or None) draws the figures and ``io``
+    writes each run's files."""
     stage = out.path
     V_final = float(model.get_param("V_cmd.final"))
     h_final = float(model.get_param("h_cmd.final"))
@@ -124,6 +156,8 @@ def _run_into(out: OutputFolder, model: bs.CompiledModel, *, lambdas: Iterable[f
         now = time.perf_counter()
         phases[phase] += now - clock[0]
         clock[0] = now
+
+    writes: list[Future] = []
 
     for lam in lambdas:
         label = f"Lambda={lam:g}%"
@@ -159,16 +193,17 @@ def _run_into(out: OutputFolder, model: bs.CompiledModel, *, lambdas: Iterable[f
         m["criteria"] = check_criteria(m, cols, V_final=V_final, h_final=h_final,
                                        t_switch=t_switch)
         summary["runs"][label] = {"status": "ok", **m}
+        if pool is not None:
+            pool.add(label, cols)
         lap("metrics")
-        r.save(run_dir / "result.npz")
-        lap("npz")
-        write_csv(run_dir / "signals.csv", cols)
-        lap("csv")
+        writes.append(io.submit(_write_run, r, cols, run_dir))
+        del r
+    for w in writes:  # the last run's files (the others were written meanwhile)
+        w.result()
+    lap("csv")
     summary["wall_time_total"] = time.perf_counter() - wall0
-    if figures and runs:
-        from .figures import plot_figures
-
-        summary["figures"] = [p.name for p in plot_figures(runs, stage / "figures")]
+    if pool is not None and runs:
+        summary["figures"] = [p.name for p in pool.finish(stage / "figures")]
         lap("figures")
     if runs:
         (stage / "summary.json").write_text(json.dumps(_clean(summary), indent=2))

@@ -65,3 +65,28 @@ def test_plot_figures_writes_all_pngs_and_leaves_pyplot_alone(runs, tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert plt.get_fignums() == before  # no pyplot figure left open
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in paths)
+
+
+def test_figure_pool_draws_the_same_pngs_as_plot_figures(runs, tmp_path):
+    from ahv_blocks.figure_pool import FigurePool
+
+    numbers = [7, 13]
+    ref = plot_figures(runs, tmp_path / "ref", numbers=numbers)
+    with FigurePool(numbers, workers=2) as pool:
+        for label, cols in runs.items():
+            pool.add(label, cols)
+        got = pool.finish(tmp_path / "pool")
+    assert [p.name for p in got] == [p.name for p in ref]
+    for a, b in zip(ref, got, strict=True):
+        assert a.read_bytes() == b.read_bytes()
+
+
+def test_figure_pool_reports_a_worker_error(runs, tmp_path):
+    from ahv_blocks.figure_pool import FigureError, FigurePool
+
+    label, cols = next(iter(runs.items()))
+    bad = {**cols, "beta_c": cols["beta_c"][:10]}  # shorter than t: decimate fails
+    with FigurePool([7], workers=1) as pool:
+        pool.add(label, bad)
+        with pytest.raises(FigureError, match=r"figure worker \[7\]: IndexError"):
+            pool.finish(tmp_path)
