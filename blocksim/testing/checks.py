@@ -8,7 +8,14 @@ from typing import Any
 import numpy as np
 
 from blocksim.model.block import Block
-from blocksim.testing.evaluation import block_name, flat_derivatives, flat_outputs, fmt
+from blocksim.testing.evaluation import (
+    block_name,
+    flat_derivatives,
+    flat_guards,
+    flat_outputs,
+    fmt,
+    state_function,
+)
 from blocksim.testing.points import as_generator, random_port, samples, where
 
 
@@ -27,8 +34,9 @@ def check_shapes(
 
     The declarations themselves must be consistent (``x0`` of ``n_states`` elements, one state
     name per state, ``reads`` naming existing inputs) and at every sample the output function
-    returns exactly the declared number of elements, the derivative function ``n_states``, and
-    values of ``int64`` / ``bool`` ports are integral / 0 or 1. ``sample_kw`` goes to
+    returns exactly the declared number of elements, the derivative function (a discrete
+    block's update) ``n_states``, the guard function ``n_guards`` and each reset ``n_states``,
+    and values of ``int64`` / ``bool`` ports are integral / 0 or 1. ``sample_kw`` goes to
     :func:`samples` (``t_range``, ``x_nominal``, ``x_scale``, ``u_nominal``, ``u_scale``,
     ``fixed_inputs``, ``p``).
 
@@ -47,6 +55,14 @@ def check_shapes(
     for s in samples(block, as_generator(rng), n_samples, **sample_kw):
         y = flat_outputs(block, s.t, s.x.copy(), s.u.copy(), s.p.copy())
         flat_derivatives(block, s.t, s.x.copy(), s.u.copy(), s.p.copy())
+        if block.n_guards:
+            flat_guards(block, s.t, s.x.copy(), s.u.copy(), s.p.copy())
+            for k in range(block.n_guards):
+                xr = np.asarray(block.reset(s.t, s.x.copy(), s.u.copy(), s.p.copy(), k),
+                                dtype=float).reshape(-1)
+                assert xr.size == block.n_states, (
+                    f"{name}: reset after guard {block.guard_label(k)!r} returned {xr.size} "
+                    f"element(s) for {block.n_states} state(s) at {where(s)}")
         for oname, port in block.output_ports.items():
             v = y[block.output_slice(oname)]
             fin = v[np.isfinite(v)]
@@ -76,7 +92,9 @@ def check_pure(
         AssertionError: naming the function, the argument and the sample.
     """
     name = block_name(block)
-    fns = (("output", block.output_function()), ("derivative", block.derivative_function()))
+    fns = [("output", block.output_function()), state_function(block)]
+    if block.n_guards:
+        fns.append(("guard", block.guard_function()))
     for s in samples(block, as_generator(rng), n_samples, **sample_kw):
         for kind, fn in fns:
             args = (s.x.copy(), s.u.copy(), s.p.copy())

@@ -131,16 +131,41 @@ def flat_outputs(block: Block, t: float, x: np.ndarray, u: np.ndarray, p: np.nda
     return y
 
 
+def _no_state(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return np.zeros(0)
+
+
+def state_function(block: Block) -> tuple[str, Any]:
+    """``("derivative", x' kernel)`` of a continuous block, ``("update", x[k+1] kernel)`` of a
+    discrete one (a discrete block's state changes only through its update)."""
+    if block.sample_time.is_discrete:
+        return "update", block.update_function() or _no_state
+    return "derivative", block.derivative_function()
+
+
 def flat_derivatives(block: Block, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray
                      ) -> np.ndarray:
-    """The block's state derivative as a flat vector, checked against ``n_states``."""
-    raw = block.derivative_function()(float(t), x, u, p)
-    _check_not_bare_scalar(block, "derivative", raw, t, x, u)
+    """The block's state derivative (a discrete block: its update) as a flat vector, checked
+    against ``n_states``."""
+    kind, fn = state_function(block)
+    raw = fn(float(t), x, u, p)
+    _check_not_bare_scalar(block, kind, raw, t, x, u)
     d = np.asarray(raw, dtype=float).reshape(-1)
     if d.size != block.n_states:
         raise AssertionError(
-            f"{block_name(block)}: the derivative function returned {d.size} element(s), the block "
+            f"{block_name(block)}: the {kind} function returned {d.size} element(s), the block "
             f"declares {block.n_states} state(s) (at t={t:g}, x={fmt(x)}, u={fmt(u)})")
+    return d
+
+
+def flat_guards(block: Block, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray
+                ) -> np.ndarray:
+    """The block's guard values as a flat vector, checked against ``n_guards``."""
+    d = np.asarray(block.guard_function()(float(t), x, u, p), dtype=float).reshape(-1)
+    if d.size != block.n_guards:
+        raise AssertionError(
+            f"{block_name(block)}: the guard function returned {d.size} element(s), the block "
+            f"declares {block.n_guards} guard(s) (at t={t:g}, x={fmt(x)}, u={fmt(u)})")
     return d
 
 

@@ -44,6 +44,18 @@ from blocksim.library import (
     Step,
     Sum,
 )
+from blocksim.library.continuous import LimitedIntegrator
+from blocksim.library.discrete import (
+    DiscreteIntegrator,
+    DiscreteStateSpace,
+    DiscreteTransferFunction,
+    RateTransition,
+    UnitDelay,
+    ZeroOrderHold,
+)
+from blocksim.library.discrete_pid import DiscretePID
+from blocksim.library.hybrid import Relay, Switch
+from blocksim.library.noise import BandLimitedWhiteNoise
 from blocksim.model.block import Block
 
 
@@ -93,4 +105,20 @@ EXAMPLES: dict[str, Callable[[Path], Block]] = {
     "Mux": lambda f: Mux([1, 2]),
     "Demux": lambda f: Demux([2, 1]),
     "Expression": lambda f: Expression("u * u + sin(t)", inputs={"u": 1}),
+    # hybrid time (tests/hybrid/test_blocks_*.py test them against their analytic answers)
+    "ZeroOrderHold": lambda f: ZeroOrderHold(0.05, shape=2),
+    "UnitDelay": lambda f: UnitDelay(0.02, x0=[0.5, -1.0]),
+    "DiscreteStateSpace": lambda f: DiscreteStateSpace([[0.9, 0.1], [0.0, 0.7]],
+                                                       [[1.0], [0.5]], [[1.0, -1.0]],
+                                                       [[0.2]], Ts=0.01),
+    "DiscreteTransferFunction": lambda f: DiscreteTransferFunction([0.1, 0.05], [1.0, -0.8],
+                                                                   0.02, offset=0.005),
+    "DiscreteIntegrator": lambda f: DiscreteIntegrator(0.01, 2.0, "backward", 0.1, -0.5, 0.5),
+    "DiscretePID": lambda f: DiscretePID(0.01, 2.0, 3.0, 0.1, 50.0, -1.0, 1.0,
+                                         "back_calculation", kb=2.0),
+    "RateTransition": lambda f: RateTransition(0.01, 0.03),
+    "LimitedIntegrator": lambda f: LimitedIntegrator(0.0, lower=-0.3, upper=0.4),
+    "Relay": lambda f: Relay(0.3, -0.2, 2.0, -1.0),
+    "Switch": lambda f: Switch(0.1),
+    "BandLimitedWhiteNoise": lambda f: BandLimitedWhiteNoise(0.01, 0.02, seed=5, shape=2),
 }
