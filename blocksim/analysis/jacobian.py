@@ -26,6 +26,7 @@ from blocksim.model.block import Block
 from blocksim.plan import ExecutionPlan, Step
 from blocksim.testing.jacobians import JACOBIAN_KEYS, finite_difference_jacobian
 
+OUTPUT_KEYS, STATE_KEYS = ("dy_dx", "dy_du"), ("dx_dx", "dx_du")
 NO_POINTS = Points((), np.zeros(0, dtype=np.intp), (), np.zeros(0, dtype=np.intp), {})
 
 
@@ -58,6 +59,7 @@ class DiagramJacobian:
         self.n, self.m = lay.n_states, points.n_inputs
         self.exact = {li for li, b in enumerate(lay.blocks) if exact and declares_jacobian(b)}
         inj = injection(plan, points, np.zeros(self.m))
+        self.zero = inj
         self.keep = inj.keep[:, None]
         self.port_keep = {li: v[:, None] for li, v in inj.port_keep.items()}
         self.sig_cols = np.zeros((lay.n_outputs, self.m))
@@ -98,9 +100,10 @@ class DiagramJacobian:
                 "finite_differences": [lay.leaves[i] for i in used if i not in self.exact]}
 
     def block_matrices(self, step: Step, t: float, x: np.ndarray, u: np.ndarray,
-                       p: np.ndarray) -> dict[str, np.ndarray]:
-        """The four matrices of one block at one point: its own where it declares them, the
-        rest by central differences."""
+                       p: np.ndarray, keys: tuple[str, ...] = JACOBIAN_KEYS
+                       ) -> dict[str, np.ndarray]:
+        """The matrices ``keys`` of one block at one point: its own where it declares them,
+        the rest by central differences."""
         blk, li = step.block, step.leaf
         shapes = {"dy_dx": (blk.output_size(), x.size), "dy_du": (blk.output_size(), u.size),
                   "dx_dx": (x.size, x.size), "dx_du": (x.size, u.size)}
@@ -120,13 +123,14 @@ class DiagramJacobian:
                 J[key] = A
             if got is None:
                 self.exact.discard(li)
-        missing = [k for k in JACOBIAN_KEYS if k not in J and 0 not in shapes[k]]
+        missing = [k for k in keys if k not in J and 0 not in shapes[k]]
         if missing:
             fd = finite_difference_jacobian(blk, t, x, u, p, self.eps)
             J.update({k: fd[k] for k in missing})
             self.exact.discard(li)
-        for k in JACOBIAN_KEYS:
-            J.setdefault(k, np.zeros(shapes[k]))
+        for k in keys:
+            if k not in J:
+                J[k] = np.zeros(shapes[k])
         return J
 
     def __call__(self, t: float, X: np.ndarray, P: np.ndarray, d: np.ndarray | None = None,
@@ -134,7 +138,7 @@ class DiagramJacobian:
         """``(dY_src/dv, dX'/dv)`` at (t, X) with ``v = [X, d]``: ``n + m`` columns, the
         states then the perturbations of the points' inputs (at ``d``, default zero)."""
         lay = self.plan.layout
-        inj = injection(self.plan, self.points, np.zeros(self.m) if d is None else d)
+        inj = self.zero if d is None else injection(self.plan, self.points, d)
         n, nv = self.n, self.n + self.m
         Y = np.zeros(lay.n_outputs)
         JY = np.zeros((lay.n_outputs, nv))
@@ -155,20 +159,21 @@ class DiagramJacobian:
                 Ju[:, n:] += self.port_cols[li]
             return u, Ju
 
-        def matrices(step: Step, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray]:
+        def matrices(step: Step, x: np.ndarray, u: np.ndarray,
+                     keys: tuple[str, ...]) -> dict[str, np.ndarray]:
             self.used.add(step.leaf)
             if pattern:
                 ny = step.block.output_size()
                 return {"dy_dx": np.ones((ny, x.size)), "dy_du": np.ones((ny, u.size)),
                         "dx_dx": np.ones((x.size, x.size)), "dx_du": np.ones((x.size, u.size))}
-            return self.block_matrices(step, t, x, u, P[step.p])
+            return self.block_matrices(step, t, x, u, P[step.p], keys)
 
         for step in self.plan.output_steps:
             x = X[step.x]
             u, Ju = u_of(step)
             if not pattern:
                 y = np.asarray(step.full_kernel(t, x, u, P[step.p]), dtype=float).reshape(-1)
-            J = matrices(step, x, u)
+            J = matrices(step, x, u, OUTPUT_KEYS)
             for pr in self.rows[step.index]:
                 Jp = J["dy_du"][pr.rows][:, pr.umask] @ Ju[pr.umask]
                 Jp[:, step.x] += J["dy_dx"][pr.rows]
@@ -180,7 +185,7 @@ class DiagramJacobian:
         for step in self.plan.derivative_steps:
             x = X[step.x]
             u, Ju = u_of(step)
-            J = matrices(step, x, u)
+            J = matrices(step, x, u, STATE_KEYS)
             JdX[step.x] = J["dx_du"] @ Ju
             JdX[step.x, step.x] += J["dx_dx"]
         return JYs, JdX
@@ -212,15 +217,149 @@ def jacobian_pattern(plan: ExecutionPlan) -> np.ndarray:
 def state_jacobian(plan: ExecutionPlan, P: np.ndarray) -> Callable[[float, np.ndarray],
                                                                    np.ndarray]:
     """``jac(t, x) -> dX'/dX`` for parameter vector ``P``: what scipy's Radau, BDF and LSODA
-    take as ``jac``."""
+    take as ``jac``.
+
+    Every block the derivatives depend on should declare its Jacobian (:func:`all_exact`).
+    The first call goes through :class:`DiagramJacobian`, which checks each block's matrices
+    (and differentiates the others). The later calls, which the implicit solvers make
+    hundreds of times a run, write each block's matrices into the sparse coupling of the
+    right-hand side's signals, ``Y = Gyy Y + Gyx X`` and ``X' = Gxy Y + Gxx X``, by index
+    arrays made once, and eliminate ``Y``: ``A = Gxx + Gxy (I - Gyy)^-1 Gyx``.
+    """
+
     dj = DiagramJacobian(plan)
     P = np.array(P, dtype=float)
+    lay = plan.layout
     n = dj.n
+    # Rows of the right-hand side's signals, in schedule order (I - Gyy is lower triangular).
+    order: list[int] = []
+    for step in plan.rhs_output_steps:
+        for pr in dj.rows[step.index]:
+            order.extend(range(pr.out.start, pr.out.stop))
+    pos = np.full(lay.n_outputs, -1, dtype=np.intp)
+    pos[order] = np.arange(len(order))
+    ny = len(order)
+    outs, ders = [], []
+    yy_r: list[np.ndarray] = []
+    yy_c: list[np.ndarray] = []
+    yx_r: list[np.ndarray] = []
+    yx_c: list[np.ndarray] = []
+    for step in plan.rhs_output_steps:
+        picks = []
+        for pr in dj.rows[step.index]:
+            rows = np.arange(pr.rows.start, pr.rows.stop)
+            ucols = np.nonzero(pr.umask)[0]
+            ucols = ucols[pos[step.u[ucols]] >= 0]  # inputs computed before, in the rhs
+            yrow = pos[np.arange(pr.out.start, pr.out.stop)]
+            xcols = np.arange(step.x.start, step.x.stop)
+            yy_r.append(np.repeat(yrow, ucols.size))
+            yy_c.append(np.tile(pos[step.u[ucols]], yrow.size))
+            yx_r.append(np.repeat(yrow, xcols.size))
+            yx_c.append(np.tile(xcols, yrow.size))
+            picks.append((rows, ucols))
+        outs.append((step, step.x, step.u, P[step.p].copy(), step.full_kernel, picks,
+                     np.concatenate([np.arange(pr.out.start, pr.out.stop)
+                                     for pr in dj.rows[step.index]]),
+                     np.concatenate([r for r, _ in picks])))
+    xy_r: list[np.ndarray] = []
+    xy_c: list[np.ndarray] = []
+    for step in plan.derivative_steps:
+        ucols = np.nonzero(pos[step.u] >= 0)[0]
+        xrows = np.arange(step.x.start, step.x.stop)
+        xy_r.append(np.repeat(xrows, ucols.size))
+        xy_c.append(np.tile(pos[step.u[ucols]], xrows.size))
+        ders.append((step, step.x, step.u, P[step.p].copy(), ucols))
+    def flat(r: list[np.ndarray], c: list[np.ndarray], ncols: int) -> np.ndarray:
+        if not r:
+            return np.zeros(0, dtype=np.intp)
+        return (np.concatenate(r) * ncols + np.concatenate(c)).astype(np.intp)
+
+    yy, yx, xy = flat(yy_r, yy_c, ny), flat(yx_r, yx_c, n), flat(xy_r, xy_c, ny)
+
+    depth = np.zeros(ny, dtype=np.intp)  # rows are in schedule order: inputs come first
+    for r, c in sorted(zip((yy // max(ny, 1)).tolist(), (yy % max(ny, 1)).tolist(),
+                           strict=True)):
+        depth[r] = max(depth[r], depth[c] + 1)
+    levels = [np.nonzero(depth == k)[0] for k in range(1, int(depth.max(initial=0)) + 1)]
+
+    def dense(idx: np.ndarray, vals: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
+        size = shape[0] * shape[1]
+        if not vals:
+            return np.zeros(shape)
+        return np.bincount(idx, np.concatenate(vals), size).reshape(shape)
+    functions: dict[int, Callable[..., dict]] = {}
+
+    def matrices_of(step: Step, keys: tuple[str, ...]) -> Callable[..., dict]:
+        if step.leaf in dj.exact:  # declared and checked by the first call: trusted now
+            jf = step.block.jacobian
+            zero = {k: np.zeros(0) for k in keys}
+            return lambda t, x, u, p: {**zero, **jf(t, x, u, p)}
+        return lambda t, x, u, p: dj.block_matrices(step, t, x, u, p, keys)
 
     def jac(t: float, x: np.ndarray) -> np.ndarray:
-        return dj(t, x, P)[1][:, :n]
+        if not functions:
+            out = dj(t, x, P)[1][:, :n]
+            for step in plan.rhs_output_steps:
+                functions[id(step)] = matrices_of(step, OUTPUT_KEYS)
+            for step in plan.derivative_steps:
+                functions[id(step)] = matrices_of(step, STATE_KEYS)
+            return out
+        Y = np.zeros(lay.n_outputs)
+        v_yy: list[np.ndarray] = []
+        v_yx: list[np.ndarray] = []
+        for step, xs, ui, p, kernel, picks, yidx, ysrc in outs:
+            xl = x[xs].copy()
+            u = Y[ui]
+            y = np.asarray(kernel(t, xl, u, p), dtype=float).reshape(-1)
+            J = functions[id(step)](t, xl, u.copy(), p)
+            dyu, dyx = np.asarray(J["dy_du"]), np.asarray(J["dy_dx"])
+            for rows, ucols in picks:
+                if ucols.size:
+                    v_yy.append(dyu[np.ix_(rows, ucols)].ravel())
+                if xl.size:
+                    v_yx.append(dyx[rows].ravel())
+            Y[yidx] = y[ysrc]
+        v_xy: list[np.ndarray] = []
+        Gxx = np.zeros((n, n))
+        for step, xs, ui, p, ucols in ders:
+            J = functions[id(step)](t, x[xs].copy(), Y[ui], p)
+            if ucols.size:
+                v_xy.append(np.asarray(J["dx_du"])[:, ucols].ravel())
+            if np.size(J["dx_dx"]):
+                Gxx[xs, xs] = J["dx_dx"]
+        if ny == 0:
+            return Gxx
+        G = dense(yy, v_yy, (ny, ny))
+        Z = dense(yx, v_yx, (ny, n))
+        for rows in levels:  # forward substitution, one level of the signal graph at a time
+            Z[rows] += G[rows] @ Z
+        return Gxx + dense(xy, v_xy, (n, ny)) @ Z
 
     return jac
+
+
+#: scipy's solvers that use a Jacobian.
+IMPLICIT = ("Radau", "BDF", "LSODA")
+
+
+def solver_jacobian(plan: ExecutionPlan, P: np.ndarray, method: str) -> dict[str, object]:
+    """What an implicit scipy solver gets: ``{"jac": fn}`` when every block the derivatives
+    depend on declares its Jacobian (``fn`` returns a CSC matrix for Radau and BDF when the
+    pattern is sparse, else an array), otherwise ``{"jac_sparsity": pattern}`` for Radau and
+    BDF when the graph's pattern is sparse (scipy then groups its difference columns), else
+    nothing."""
+    if method not in IMPLICIT or plan.layout.n_states == 0:
+        return {}
+    pattern = jacobian_pattern(plan)
+    sparse = method != "LSODA" and pattern.mean() <= 0.5 and pattern.shape[0] >= 8
+    if all_exact(plan):
+        jac = state_jacobian(plan, P)
+        if not sparse:
+            return {"jac": jac}
+        from scipy.sparse import csc_matrix
+
+        return {"jac": lambda t, x: csc_matrix(jac(t, x))}
+    return {"jac_sparsity": pattern} if sparse else {}
 
 
 def all_exact(plan: ExecutionPlan) -> bool:
@@ -229,5 +368,5 @@ def all_exact(plan: ExecutionPlan) -> bool:
     return all(declares_jacobian(plan.layout.blocks[li]) for li in leaves)
 
 
-__all__ = ["NO_POINTS", "DiagramJacobian", "all_exact", "declares_jacobian", "jacobian_pattern",
-           "point_jacobian", "state_jacobian"]
+__all__ = ["IMPLICIT", "NO_POINTS", "DiagramJacobian", "all_exact", "declares_jacobian",
+           "jacobian_pattern", "point_jacobian", "solver_jacobian", "state_jacobian"]

@@ -20,13 +20,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from blocksim.compile import CompiledModel
 from blocksim.errors import DiagramError, suggest
 from blocksim.model.selection import parse_selection
 from blocksim.plan import ExecutionPlan
+
+if TYPE_CHECKING:
+    from blocksim.compile import CompiledModel
 
 #: Kinds of perturbed places: an element of ``Y`` (all readers) or of one leaf's ``u``.
 SIGNAL, PORT = "signal", "port"

@@ -1,0 +1,160 @@
+"""Part ``stiff`` of the suite: Radau on the Van der Pol oscillator at mu = 1000 (rtol 1e-9),
+blocksim's compiled path (which hands Radau the diagram's Jacobian, by the chain rule over
+the plan) against ``scipy.integrate.solve_ivp`` on a hand-fused numba RHS with its analytic
+Jacobian, and against blocksim without a Jacobian (scipy's differences).
+
+The diagram is two integrators and one stateless block ``a = mu (1 - x1^2) x2 - x1`` that
+declares its Jacobian: ``x1' = x2``, ``x2' = a``.
+
+    python -m bench.parts.stiff            # one run each, prints the table, writes
+                                           # bench/_out/stiff.json
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+import blocksim as bs
+from bench.parts.common import BENCH, log, machine_load
+from blocksim.library import Integrator
+from blocksim.model.block import Block
+from blocksim.model.params import ParamLayout
+from blocksim.model.ports import Port
+
+MU = 1000.0
+T_END = 3000.0  # about 1.5 periods of the relaxation oscillation (period ~ 1614 s)
+X0 = (2.0, 0.0)
+RTOL, ATOL = 1e-9, 1e-9
+
+VDP_PARAMS = ParamLayout(mu=1)
+(P_MU,) = VDP_PARAMS.offsets()
+
+
+class VdpAccel(Block):
+    """``a = mu (1 - x1^2) x2 - x1`` from inputs ``x1``, ``x2``."""
+
+    scalar_kernel = True
+    param_layout = VDP_PARAMS
+
+    def __init__(self, mu: float = MU):
+        super().__init__(inputs={"x1": Port(()), "x2": Port(())}, outputs={"a": Port(())},
+                         params={"mu": float(mu)})
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return np.array([p[P_MU] * (1.0 - u[0] * u[0]) * u[1] - u[0]])
+
+    def jacobian(self, t, x, u, p):
+        mu = p[P_MU]
+        return {"dy_du": np.array([[-2.0 * mu * u[0] * u[1] - 1.0, mu * (1.0 - u[0] ** 2)]])}
+
+
+def vdp_diagram(mu: float = MU) -> bs.Diagram:
+    """The Van der Pol oscillator as a diagram of three blocks."""
+    d = bs.Diagram("vdp")
+    d.add("x1", Integrator(x0=X0[0]))
+    d.add("x2", Integrator(x0=X0[1]))
+    d.add("acc", VdpAccel(mu))
+    d.connect("x2.y -> x1.u")
+    d.connect("x1.y -> acc.x1")
+    d.connect("x2.y -> acc.x2")
+    d.connect("acc.a -> x2.u")
+    return d
+
+
+def fused(mu: float = MU):
+    """The hand-fused numba RHS and its analytic Jacobian."""
+    import numba
+
+    @numba.njit(cache=True)
+    def rhs(t, x):
+        return np.array([x[1], mu * (1.0 - x[0] * x[0]) * x[1] - x[0]])
+
+    @numba.njit(cache=True)
+    def jac(t, x):
+        return np.array([[0.0, 1.0], [-2.0 * mu * x[0] * x[1] - 1.0, mu * (1.0 - x[0] * x[0])]])
+
+    return rhs, jac
+
+
+def _solve_ivp(rhs, jac, t_end: float) -> tuple[float, Any]:
+    from scipy.integrate import solve_ivp
+
+    t0 = time.perf_counter()
+    ref = solve_ivp(rhs, (0.0, t_end), np.array(X0), method="Radau", rtol=RTOL, atol=ATOL,
+                    jac=jac)
+    return time.perf_counter() - t0, ref
+
+
+def _blocksim(model: bs.CompiledModel, t_end: float, with_jac: bool) -> tuple[float, Any]:
+    import blocksim.run.simulate as sim
+
+    saved = sim.solver_jacobian
+    if not with_jac:  # the same run with the Jacobian withheld: scipy's own differences
+        sim.solver_jacobian = lambda plan, P, method: {}
+    try:
+        t0 = time.perf_counter()
+        r = bs.simulate(model, t_end, solver="Radau", rtol=RTOL, atol=ATOL, fast=True,
+                        log_dt=t_end / 100)
+        return time.perf_counter() - t0, r
+    finally:
+        sim.solver_jacobian = saved
+
+
+def part_stiff(t_end: float = T_END, rounds: int = 3) -> dict[str, Any]:
+    """``rounds`` interleaved runs of each entry (after compiling and warming up): the
+    median wall times, the ratio per round and the agreement of the end states."""
+    out: dict[str, Any] = {"mu": MU, "t_end": t_end, "rtol": RTOL, "atol": ATOL,
+                           "rounds": rounds, "load_before": machine_load()}
+    rhs, jac = fused()
+    rhs(0.0, np.array(X0))
+    jac(0.0, np.array(X0))
+    model = vdp_diagram().build()
+    bs.simulate(model, 1.0, solver="Radau", rtol=RTOL, atol=ATOL, fast=True)  # compile
+    walls: dict[str, list[float]] = {"solve_ivp_fused_jac": [], "blocksim_compiled_jac": [],
+                                     "blocksim_compiled_no_jac": []}
+    last: dict[str, Any] = {}
+    for k in range(rounds):
+        w, last["solve_ivp_fused_jac"] = _solve_ivp(rhs, jac, t_end)
+        walls["solve_ivp_fused_jac"].append(w)
+        w, last["blocksim_compiled_jac"] = _blocksim(model, t_end, True)
+        walls["blocksim_compiled_jac"].append(w)
+        w, last["blocksim_compiled_no_jac"] = _blocksim(model, t_end, False)
+        walls["blocksim_compiled_no_jac"].append(w)
+        log(f"stiff round {k + 1}: " + ", ".join(f"{n} {v[-1]:.2f} s"
+                                                  for n, v in walls.items()))
+    ref = last["solve_ivp_fused_jac"]
+    out["solve_ivp_fused_jac"] = {"wall_s": statistics.median(walls["solve_ivp_fused_jac"]),
+                                  "runs": walls["solve_ivp_fused_jac"], "nfev": int(ref.nfev),
+                                  "njev": int(ref.njev), "x_end": ref.y[:, -1].tolist()}
+    for key in ("blocksim_compiled_jac", "blocksim_compiled_no_jac"):
+        r = last[key]
+        out[key] = {"wall_s": statistics.median(walls[key]), "runs": walls[key],
+                    "n_rhs": int(r.meta["n_rhs"]), "x_end": r.X[-1].tolist(),
+                    "end_error": float(np.max(np.abs(r.X[-1] - ref.y[:, -1])))}
+    out["ratio_per_round"] = [a / b for a, b in zip(walls["blocksim_compiled_jac"],
+                                                    walls["solve_ivp_fused_jac"], strict=True)]
+    out["ratio_compiled_jac_over_solve_ivp"] = (out["blocksim_compiled_jac"]["wall_s"]
+                                                / out["solve_ivp_fused_jac"]["wall_s"])
+    out["load_after"] = machine_load()
+    return out
+
+
+def main() -> int:
+    """Run the part, print it, write ``bench/_out/stiff.json``."""
+    res = part_stiff(float(sys.argv[1]) if len(sys.argv) > 1 else T_END)
+    path = BENCH / "_out" / "stiff.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2) + "\n")
+    print(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
