@@ -1,15 +1,23 @@
-"""Simulation results: time, logged signals, states, metadata; save, load, CSV, plot."""
+"""Simulation results: time, logged signals, states, metadata; save, load, CSV, plot.
+
+The file formats (npz, MAT, HDF5, CSV) are in :mod:`blocksim.run.result_files`.
+"""
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from blocksim.run import result_files as rf
+from blocksim.run.result_files import SUPPORTED, ResultFormatError, atomic_path
+
+__all__ = ["COMPRESS_BELOW", "CSV_CHUNK_ROWS", "SUPPORTED", "ResultFormatError",
+           "SimulationResult", "atomic_path", "jsonable", "write_csv"]
 
 #: Results with fewer bytes of samples than this are saved compressed by default (where it
 #: costs at most about 0.1 s); larger ones are stored uncompressed (see
@@ -78,6 +86,11 @@ class SimulationResult:
         data = self.Y[:, idx[pick]]
         return data[:, 0] if len(pick) == 1 else data
 
+    def flat(self, name: str) -> np.ndarray:
+        """Signal ``name`` as ``(len(t), elements)`` (also for a result with no samples)."""
+        data = self[name]
+        return data.reshape(len(self.t), int(np.prod(data.shape[1:], dtype=int)))
+
     def unit(self, name: str) -> str | None:
         """Declared unit of a signal."""
         return self._signals[name if name in self._signals else name.partition("[")[0]][2]
@@ -102,47 +115,118 @@ class SimulationResult:
                 f"{span}, {len(self._signals)} signals, {status}>")
 
     # -- files -----------------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike, *, compress: bool | None = None) -> Path:
-        """Write ``.npz`` atomically (a temporary file renamed into place).
-
-        ``compress``: deflate the arrays (``np.savez_compressed``), or store them as they are
-        (``np.savez``). The default compresses results under :data:`COMPRESS_BELOW` bytes and
-        stores larger ones uncompressed: simulation samples are noisy float64 that deflate
-        only by a factor of about 1.4, at about 30 MB/s — the main job's 38 MB results took
-        1.2 s each to compress and 0.03 s to store. Either kind is read by :meth:`load` (and
-        by ``np.load``).
-        """
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_suffix(".npz")
-        layout = {
+    def layout(self) -> rf.Layout:
+        """The result's layout as plain JSON data (what every file format stores beside the
+        arrays): signals (name -> columns, shape, unit), states, state names, metadata."""
+        return {
             "signals": {k: [v[0].tolist(), list(v[1]), v[2]] for k, v in self._signals.items()},
             "states": self._states,
             "state_names": self.state_names,
             "meta": jsonable(self.meta),
         }
+
+    def save(self, path: str | os.PathLike, *, compress: bool | None = None) -> Path:
+        """Write the result atomically (a temporary file renamed into place); the format is
+        the suffix's (:data:`~blocksim.run.result_files.SUPPORTED`):
+
+        - ``.npz`` (also a path without a suffix, which gets ``.npz``): numpy's archive;
+        - ``.mat``: a MAT 5 file (:func:`scipy.io.savemat`) that MATLAB, Octave and
+          :func:`scipy.io.loadmat` read: ``t``, ``Y``, ``X``, a struct ``signals`` with one
+          field per signal and the cell array ``signal_names`` of their real names;
+        - ``.h5`` / ``.hdf5``: HDF5 through h5py (``pip install 'blocksim[hdf5]'``), for long
+          runs: chunked datasets, read in parts by any HDF5 tool, no 2 GB limit of MAT 5;
+        - ``.csv``: :meth:`to_csv` of every signal, with units (no states).
+
+        Every kind except CSV is read back exactly by :meth:`load`; any other suffix raises
+        :class:`~blocksim.run.result_files.ResultFormatError` naming the supported ones.
+
+        ``compress``: for npz, deflate the arrays (``np.savez_compressed``) or store them as
+        they are (``np.savez``); for HDF5, gzip the datasets (default off). The npz default
+        compresses results under :data:`COMPRESS_BELOW` bytes and stores larger ones
+        uncompressed: simulation samples are noisy float64 that deflate only by a factor of
+        about 1.4, at about 30 MB/s — the main job's 38 MB results took 1.2 s each to
+        compress and 0.03 s to store.
+        """
+        path = Path(path)
+        suffix = rf.suffix_of(path, "save")
+        if path.suffix == "":
+            path = path.with_suffix(".npz")
+        if suffix == ".csv":
+            return self.to_csv(path, units=True)
+        if suffix == ".mat":
+            rf.write_mat(path, self.t, self.Y, self.X, self.layout(),
+                         {n: self.flat(n) for n in self._signals})
+            return path
+        if suffix in (".h5", ".hdf5"):
+            rf.write_hdf5(path, self.t, self.Y, self.X, self.layout(), bool(compress))
+            return path
         if compress is None:
             compress = self.t.nbytes + self.Y.nbytes + self.X.nbytes < COMPRESS_BELOW
         writer = np.savez_compressed if compress else np.savez
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            writer(fh, t=self.t, Y=self.Y, X=self.X, layout=np.array(json.dumps(layout)))
+            writer(fh, t=self.t, Y=self.Y, X=self.X,
+                   layout=np.array(json.dumps(self.layout())))
         return path
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> SimulationResult:
-        """Read a file written by :meth:`save`."""
-        with np.load(path, allow_pickle=False) as z:
-            layout = json.loads(str(z["layout"]))
-            return cls(z["t"], z["Y"], z["X"],
-                       {k: (v[0], tuple(v[1]), v[2]) for k, v in layout["signals"].items()},
-                       {k: tuple(v) for k, v in layout["states"].items()},
-                       layout["state_names"], layout["meta"])
+        """Read a file written by :meth:`save` or :meth:`to_csv` (by its suffix).
+
+        A CSV gives ``t`` and its signals with the values of the text (``%.10g``): columns
+        ``name[0]``, ``name[1]``, ... become the vector signal ``name``, a header
+        ``name [unit]`` its unit; it holds no states.
+
+        Raises:
+            ResultFormatError: an unknown suffix (the supported ones are named), or a file
+                that is not a result of that kind.
+            FileNotFoundError: there is no such file.
+            ImportError: an HDF5 file without h5py installed.
+        """
+        path = Path(path)
+        suffix = rf.suffix_of(path, "load")
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such result file")
+        if suffix == ".csv":
+            t, Y, layout = rf.read_csv(path)
+            X = np.zeros((len(t), 0))
+        elif suffix == ".mat":
+            t, Y, X, layout = rf.read_mat(path)
+        elif suffix in (".h5", ".hdf5"):
+            t, Y, X, layout = rf.read_hdf5(path)
+        else:
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    layout = json.loads(str(z["layout"]))
+                    t, Y, X = z["t"], z["Y"], z["X"]
+            except Exception as e:  # noqa: BLE001 - zip and npy readers raise many kinds
+                raise ResultFormatError(f"{path}: cannot be read as a result (npz): "
+                                        f"{type(e).__name__}: {e}") from None
+        return cls(t, Y, X,
+                   {k: (v[0], tuple(v[1]), v[2]) for k, v in layout["signals"].items()},
+                   {k: tuple(v) for k, v in layout["states"].items()},
+                   layout["state_names"], layout["meta"])
+
+    def to_pandas(self, names: Iterable[str] | None = None) -> Any:
+        """A :class:`pandas.DataFrame` of the given (default all) signals: one column per
+        signal element (the names of :meth:`columns`), indexed by ``t``.
+
+        Raises:
+            ImportError: pandas is not installed (it is optional: ``pip install pandas``).
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("SimulationResult.to_pandas() needs pandas, which is not "
+                              "installed: pip install pandas") from None
+        cols = self.columns(names)
+        t = cols.pop("t")
+        return pd.DataFrame(cols, index=pd.Index(t, name="t"))
 
     def columns(self, names: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Flat columns ``{"t": ..., "plant.x[0]": ...}`` for the given (default all) signals."""
         cols: dict[str, np.ndarray] = {"t": self.t}
         for name in names if names is not None else self._signals:
-            data = self[name].reshape(len(self.t), -1)
+            data = self.flat(name)
             if data.shape[1] == 1:
                 cols[name] = data[:, 0]
             else:
@@ -151,13 +235,23 @@ class SimulationResult:
         return cols
 
     def to_csv(self, path: str | os.PathLike, names: Iterable[str] | None = None,
-               columns: Mapping[str, np.ndarray] | None = None) -> Path:
-        """Write a CSV (atomically): ``t`` then one column per signal element.
+               columns: Mapping[str, np.ndarray] | None = None, *, units: bool = False) -> Path:
+        """Write a CSV (atomically, ``%.10g``): ``t`` then one column per signal element
+        (``name``, or ``name[j]`` for the elements of a vector), read back by :meth:`load`.
 
-        ``columns`` overrides the default columns (e.g. renamed, derived ones).
+        ``columns`` overrides the default columns (e.g. renamed, derived ones). ``units``:
+        head each column of a signal with a declared unit ``name [unit]`` (and ``t [s]``).
         """
         cols = dict(columns) if columns is not None else self.columns(names)
-        return write_csv(path, cols)
+        if not units or columns is not None:
+            return write_csv(path, cols)
+        unit_of = {"t": "s"}
+        for name in cols:
+            if name != "t":
+                base = name if name in self._signals else name.rpartition("[")[0]
+                unit_of[name] = self._signals[base][2] if base in self._signals else None
+        header = rf.csv_header(list(cols), unit_of)
+        return write_csv(path, dict(zip(header, cols.values(), strict=True)))
 
     # -- plotting ---------------------------------------------------------------------------------
     def plot(self, *names: str, ax: Any = None, labels: Iterable[str] | None = None,
@@ -182,29 +276,6 @@ class SimulationResult:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize="small")
         return ax
-
-
-class atomic_path:  # noqa: N801  (used like a function: `with atomic_path(p) as tmp`)
-    """Context manager giving a temporary path next to ``path``; renamed into place on success.
-
-    A run that fails or is interrupted leaves no half-written file where a good one was.
-    """
-
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-
-    def __enter__(self) -> str:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                        dir=self.path.parent)
-        os.close(fd)
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            os.replace(self.tmp, self.path)
-        elif os.path.exists(self.tmp):
-            os.unlink(self.tmp)
 
 
 def write_csv(path: str | os.PathLike, cols: Mapping[str, np.ndarray]) -> Path:
