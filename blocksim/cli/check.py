@@ -61,6 +61,11 @@ def cmd_types(args: argparse.Namespace) -> int:
     from blocksim.files import registry
 
     types = registry.block_types()
+    if getattr(args, "doc", None):
+        from blocksim.files.catalogue import block_entry
+
+        print("\n".join(block_entry(name) for name in args.doc), end="")
+        return EXIT_OK
     if args.names:
         for name in args.names:
             print(registry.get_block_type(name).describe())

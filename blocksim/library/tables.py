@@ -9,7 +9,7 @@ the folder rule in :mod:`blocksim.library.datafiles`). The kernels are in
 from __future__ import annotations
 
 import itertools
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -159,6 +159,9 @@ class LookupTable1D(Block):
 
     scalar_kernel = True
     param_layout = TABLE1_PARAMS
+    #: Parameters the catalogue (:mod:`blocksim.files.catalogue`) builds its port table with.
+    catalogue_example: ClassVar[dict[str, Any]] = {"breakpoints": [0.0, 1.0],
+                                                   "values": [0.0, 1.0]}
 
     def __init__(self, breakpoints: Any = None, values: Any = None, file: str | None = None,
                  method: Method = "linear", extrapolation: Extrapolation = "clip",
@@ -212,6 +215,8 @@ class LookupTable2D(Block):
 
     scalar_kernel = True
     param_layout = TABLE2_PARAMS
+    catalogue_example: ClassVar[dict[str, Any]] = {
+        "breakpoints1": [0.0, 1.0], "breakpoints2": [0.0, 1.0], "values": [[0, 1], [1, 2]]}
 
     def __init__(self, breakpoints1: Any = None, breakpoints2: Any = None, values: Any = None,
                  file: str | None = None, method: Method = "linear",
@@ -272,6 +277,8 @@ class LookupTableND(Block):
 
     scalar_kernel = True
     param_layout = TABLEND_PARAMS
+    catalogue_example: ClassVar[dict[str, Any]] = {
+        "breakpoints": [[0.0, 1.0]] * 3, "values": [[[0, 1], [1, 2]], [[1, 2], [2, 3]]]}
 
     def __init__(self, breakpoints: Any = None, values: Any = None, file: str | None = None,
                  ndim: int | None = None, method: Method = "linear",
