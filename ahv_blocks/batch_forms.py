@@ -67,7 +67,7 @@ def _matrices(flat: tuple, n: int, k: int) -> np.ndarray:
 
 # -- the plant ------------------------------------------------------------------------------------
 def _true_params(u: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Rows of the true parameters ``p0 (1 + delta)`` (Plant._true_params over a batch).
+    """Rows of the true parameters ``p0 (1 + delta)`` (plant.true_params over a batch).
 
     ``mode`` and ``uncertain`` fix the block's input layout, so all variants share them.
     """

@@ -43,6 +43,7 @@ from .layouts import (
     UNCERTAINTY_OFF,
     UNCERTAINTY_ON,
 )
+from .small_linalg import solve_small_array
 
 DISTURBANCE_MODES = {"none": MODE_NONE, "channel": MODE_CHANNEL, "additive": MODE_ADDITIVE}
 INITIAL_MODES = ("trim", "table1")
@@ -63,10 +64,37 @@ def _as_array(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def true_params(u: Any, p: Any) -> Any:
+    """The plant's flat true parameters ``p0 (1 + delta)`` (``delta`` for the uncertain ones,
+    read from ``u``), on the plain path: a list of Python floats."""
+    if p[P_UNCERTAIN] == UNCERTAINTY_OFF:
+        return p[P_P0:P_P0 + N_P]
+    k = U_DELTA_NO_D if p[P_MODE] == MODE_NONE else U_DELTA
+    return [p[P_P0 + i] * (1.0 + u[k + i]) if i < N_UNC else p[P_P0 + i]
+            for i in range(N_P)]
+
+
+def _true_params_array(u: Any, p: Any) -> Any:
+    """:func:`true_params` on the compiled path (its alias): the same products, into one
+    array (numba builds a list element by element, once per evaluation here); without
+    uncertainty, a view of ``p``."""
+    if p[P_UNCERTAIN] == UNCERTAINTY_OFF:
+        return p[P_P0:P_P0 + N_P]
+    k = U_DELTA_NO_D if p[P_MODE] == MODE_NONE else U_DELTA
+    pt = np.empty(N_P)
+    for i in range(N_UNC):
+        pt[i] = p[P_P0 + i] * (1.0 + u[k + i])
+    for i in range(N_UNC, N_P):
+        pt[i] = p[P_P0 + i]
+    return pt
+
+
 #: The compiled aliases of the blocks here (:attr:`blocksim.Block.compiled_aliases`): the
-#: generated equations re-bound to :mod:`math` and :func:`as_floats` stand for their
-#: numba-compatible originals.
-COMPILED_ALIASES = {**K.COMPILED_ALIASES, as_floats: _as_array}
+#: generated equations re-bound to :mod:`math`, :func:`as_floats`, :func:`true_params` and
+#: the list-based solve stand for their numba-compatible originals (array versions: the
+#: same arithmetic).
+COMPILED_ALIASES = {**K.COMPILED_ALIASES, as_floats: _as_array,
+                    true_params: _true_params_array, M.solve_small: solve_small_array}
 
 
 def resolve_params(params: Any) -> M.AHVParams:
@@ -144,20 +172,11 @@ class Plant(Block):
     # Scalar style (indexing, loops, the generated scalar kernels): lists of Python floats on
     # the plain path, arrays elsewhere; the 7x7 solve of the channel-level disturbance is
     # scalar code too (model.solve_small), run only while a disturbance acts.
-    @staticmethod
-    def _true_params(u, p):
-        """Flat true parameter list: p0 (1 + delta) for the uncertain ones."""
-        if p[P_UNCERTAIN] == UNCERTAINTY_OFF:
-            return [p[P_P0 + i] for i in range(N_P)]
-        k = U_DELTA_NO_D if p[P_MODE] == MODE_NONE else U_DELTA
-        return [p[P_P0 + i] * (1.0 + u[k + i]) if i < N_UNC else p[P_P0 + i]
-                for i in range(N_P)]
-
     # The results are fixed-size tuples (the generated kernels return tuples too): no list is
     # built per call, which matters most on the compiled path.
     @staticmethod
     def _xdot(t, x, u, p):
-        pt = Plant._true_params(u, p)
+        pt = true_params(u, p)
         f = K.rhs(x, u, pt)
         d = U_D
         if p[P_MODE] == MODE_ADDITIVE:  # on the state derivatives
@@ -169,17 +188,16 @@ class Plant(Block):
                 if u[d + i] != 0.0:
                     active = True
             if active:
-                p0 = [p[P_P0 + i] for i in range(N_P)]
                 # scalar elimination, not np.linalg.solve: the same on both paths, and
                 # numba's generic solve was a third of the AHV loop's compile time
-                c = M.solve_small(K.channel_jacobian(x, p0), [u[d + i] for i in range(7)])
+                c = M.solve_small(K.channel_jacobian(x, p[P_P0:P_P0 + N_P]), u[d:d + 7])
                 return (f[0] + c[0], f[1] + c[1], f[2] + c[2], f[3] + c[3], f[4] + c[4],
                         f[5] + c[5], f[6] + c[6])
         return f
 
     @staticmethod
     def outputs(t, x, u, p):
-        pt = Plant._true_params(u, p)
+        pt = true_params(u, p)
         mach = x[0] / M.speed_of_sound_1d(x[4])
         return ((x[0], x[1], x[2], x[3], x[4], x[5], x[6]) + K.aero(x, u, pt) + (mach,)
                 + Plant._xdot(t, x, u, p))

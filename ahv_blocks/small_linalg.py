@@ -52,6 +52,47 @@ def solve_small(a: Sequence[float], b: Sequence[float]) -> list[float]:
     return x
 
 
+def solve_small_array(a: Sequence[float], b: Sequence[float]) -> np.ndarray:
+    """:func:`solve_small` on arrays, for the compiled path (its compiled alias): the same
+    elimination, the same operations in the same order, so the same bits; the working copies
+    are two arrays, not lists of boxed floats (numba builds a list element by element, and
+    the AHV loop solves once per evaluation while the disturbances act)."""
+    n = len(b)
+    m = np.empty(n * n)
+    for i in range(n * n):
+        m[i] = a[i]
+    x = np.empty(n)
+    for i in range(n):
+        x[i] = b[i]
+    for k in range(n):
+        piv = k
+        big = abs(m[k * n + k])
+        for i in range(k + 1, n):
+            v = abs(m[i * n + k])
+            if v > big:
+                big = v
+                piv = i
+        if big == 0.0:
+            raise _LinAlgError("Singular matrix")
+        if piv != k:
+            for j in range(k, n):
+                m[k * n + j], m[piv * n + j] = m[piv * n + j], m[k * n + j]
+            x[k], x[piv] = x[piv], x[k]
+        pivot = m[k * n + k]
+        for i in range(k + 1, n):
+            f = m[i * n + k] / pivot
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    m[i * n + j] -= f * m[k * n + j]
+                x[i] -= f * x[k]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for j in range(i + 1, n):
+            s -= m[i * n + j] * x[j]
+        x[i] = s / m[i * n + i]
+    return x
+
+
 def matvec_small(a: Sequence[float], v: Sequence[float]) -> list[float]:
     """``A v`` with ``a`` the ``n * n`` entries of ``A`` row by row (sums in index order):
     scalar code for the blocks, the same on both paths and no BLAS call per evaluation."""

@@ -357,7 +357,7 @@ def run_rk45(t_end: float = 300.0, rtol: float = 1e-7, atol: float = 1e-9,
     times = settings.times([0.0, GAINS["t_on"]])  # the blocks' breakpoints (steps, switch-on)
     run = SimpleNamespace(plan=SimpleNamespace(prepare_rk45=lambda: loop),
                           n_states=N_STATES, n_outputs=0, P=parameters(Lambda),
-                          W=np.zeros(N_WORK))
+                          W=np.zeros(N_WORK), hit=None)  # no discrete sample hits
     t0 = time.perf_counter()
     traj = integrate_rk45(run, initial_state(), times, settings, None)
     wall = time.perf_counter() - t0
