@@ -27,6 +27,14 @@ classes' docstrings, port declarations and constructor signatures) by
 that this file is in sync. `blocksim types --doc NAME` prints one entry, also for block types
 of plugins. Ports are those of the block built with its default parameters (or the example
 parameters named); where the parameters change them (sizes, units) the text says how.
+
+Data files (`file = "..."` of the lookup tables and `FromFile`) are CSV or `.npz` files,
+resolved relative to the diagram file that names them; like subsystem files they must stay
+inside the top diagram's folder tree unless the command is given `--allow-path DIR`. A 1-D
+table or a time series is a CSV of rows (breakpoint or time, then values; an optional header
+line), a 2-D table a CSV whose first row holds the second input's breakpoints and whose first
+column the first input's; `.npz` files hold `breakpoints` (or `breakpoints1` ...
+`breakpointsN`) and `values`, or `t` and `y`.
 """
 
 

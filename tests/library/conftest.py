@@ -7,7 +7,7 @@ import os
 import pytest
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="session", autouse=True)
 def fast_cache_dir(tmp_path_factory):
     """``$BLOCKSIM_CACHE_DIR`` for the session: a fresh directory (a cold compile, as on CI),
     unless the caller set one (to reuse compiled modules between runs)."""
