@@ -301,9 +301,9 @@ class RateTransition(Block):
     Ts_out``): a zero-order hold, each fast hit sees the slow signal's current held value.
     Fast to slow (``Ts_in < Ts_out``): a sample, each slow hit takes the fast signal's value at
     that hit (after the fast block's own outputs of the same hit, in schedule order). The
-    periods must be integer multiples of each other. The declared input rate ``Ts_in`` is
-    checked against the rate of the block that drives ``u`` when the model is built
-    (:func:`blocksim.library.rates.check_rate_transitions`). Ports ``u``, ``y`` of ``shape``.
+    periods must be integer multiples of each other (refused otherwise). The declared input
+    rate (``Ts_in``, ``offset_in``) documents the connection; it is not compared with the
+    rate of the block driving ``u``. Ports ``u``, ``y`` of ``shape``.
     """
 
     scalar_kernel = True
