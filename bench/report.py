@@ -306,6 +306,13 @@ def batch_render(d: dict[str, Any]) -> list[str]:
     return batch_bench.render(d)
 
 
+def check_render(d: dict[str, Any]) -> list[str]:
+    """Part (g), rendered by its own module."""
+    from bench.parts import check_time
+
+    return check_time.render(d)
+
+
 def ahvfloor_render(d: dict[str, Any]) -> list[str]:
     """Part (f), rendered by its own module."""
     from bench.parts import ahv_floor
@@ -357,7 +364,8 @@ def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
                 ("scaling", "## (c) How cost grows", _scaling),
                 ("profile", "## (d) Where the main job's time goes", _profile),
                 ("batch", "## (e) Batches: runs per second", batch_render),
-                ("ahvfloor", "## (f) AHV floor", ahvfloor_render)]
+                ("ahvfloor", "## (f) AHV floor", ahvfloor_render),
+                ("check", "## (g) blocksim check of the 2,000-block chain", check_render)]
     for key, title, fn in sections:
         d = parts.get(key)
         out += ["", title, ""]

@@ -8,7 +8,7 @@ Run from the repository root with blocksim's environment::
     python bench/run_all.py --skip-peers     # blocksim and the floors only
     python bench/run_all.py --report-only    # RESULTS.md again from bench/_out/*.json
     python bench/run_all.py --only tdndo     # one part (tdndo, ahv, scaling, profile, batch,
-                                             # ahvfloor)
+                                             # ahvfloor, check)
                                              # or entry (blocksim, floors, pathsim, bdsim,
                                              # control, simupy)
 
@@ -46,6 +46,9 @@ Parts:
     blocksim run), the 300 s run with the file's RK45 settings (the floor on the same compiled
     RK45 loop and driver), the ratio compiled / floor, and the agreement of the right-hand
     sides and of the runs' end states.
+(g) ``check`` — ``blocksim check`` of the 2,000-block chain of part (c) in a fresh subprocess,
+    against the requirement of under 5 s wall (``bench/parts/check_time.py``), with chains of
+    500 to 4,000 blocks for the growth and a three-block diagram for start-up and imports.
 """
 
 from __future__ import annotations
@@ -70,13 +73,14 @@ if str(ROOT) not in sys.path:
 from bench import batch_bench, envs, report, tdndo  # noqa: E402
 from bench.parts.ahv_floor import part_ahvfloor  # noqa: E402
 from bench.parts.ahv_job import part_ahv  # noqa: E402
+from bench.parts.check_time import part_check  # noqa: E402
 from bench.parts.common import BENCH, log, machine_load  # noqa: E402
 from bench.parts.main_job import part_profile  # noqa: E402
 from bench.parts.scaling import part_scaling  # noqa: E402
 from bench.parts.tdndo_loop import TDNDO_ENTRIES, part_tdndo  # noqa: E402
 
 OUT = BENCH / "_out"
-PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor")
+PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor", "check")
 
 
 def parse_only(only: str | None) -> tuple[set[str], set[str]]:
@@ -138,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                                         job_runs=1 if args.quick else 3),
         "ahvfloor": lambda: (part_ahvfloor(160.0, runs=1, rounds=9) if args.quick
                              else part_ahvfloor(300.0)),
+        "check": lambda: part_check(runs=1 if args.quick else 3),
     }
     for part in PARTS:
         if part not in parts or args.report_only:
