@@ -51,7 +51,7 @@ if TYPE_CHECKING:
 #: ``main``, where a Ctrl-C is an interruption like any other, not a traceback.
 EXPORTS = {
     "OperatingPoint": "blocksim.analysis", "find_operating_point": "blocksim.analysis",
-    "linearize": "blocksim.analysis", "loop_transfer": "blocksim.analysis.loops",
+    "linearize": "blocksim.analysis.linearize", "loop_transfer": "blocksim.analysis.loops",
     "sensitivity": "blocksim.analysis.loops",
     "complementary_sensitivity": "blocksim.analysis.loops",
     "loop_margins": "blocksim.analysis.margins", "CompiledModel": "blocksim.compile",

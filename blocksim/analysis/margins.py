@@ -115,11 +115,69 @@ def loop_margins(L: Any, name: str | None = None, omega: Sequence[float] | None 
               else nan)
         if dm < 0:  # a negative phase margin: the loop is unstable, no delay is tolerated
             dm = 0.0
-    dmar, dgm, dpm = nan, nan, nan
-    if hasattr(control, "disk_margins"):
-        dmar, dgm_db, dpm = (float(v) for v in control.disk_margins(L, w, skew=0.0))
-        dgm = 10 ** (dgm_db / 20.0) if math.isfinite(dgm_db) else dgm_db
+    dmar, dgm, dpm = disk_margins(L, w)
     return LoopMargins(name, gm, pm, dm, sm, wpc, wgc, wms, dmar, dgm, dpm, L.ninputs)
+
+
+def structured_norm(M: np.ndarray) -> float:
+    """The D-scaled upper bound of the structured singular value of ``M`` for independent
+    complex scalar perturbations, one per loop: ``min_D sigma_max(D M D^-1)``, ``D``
+    positive diagonal (exact for up to three loops). This is what python-control's MIMO
+    disk margin takes from slycot's ``ab13md``; here by ``scipy.optimize`` over ``log D``."""
+    from scipy.optimize import minimize
+
+    k = M.shape[0]
+    if k == 1:
+        return float(abs(M[0, 0]))
+
+    def smax(z: np.ndarray) -> float:
+        d = np.exp(np.concatenate([[0.0], z]))
+        return float(np.linalg.norm(d[:, None] * M / d[None, :], 2))
+
+    best = minimize(smax, np.zeros(k - 1), method="Nelder-Mead",
+                    options={"xatol": 1e-10, "fatol": 1e-13, "maxiter": 4000})
+    return float(min(best.fun, smax(np.zeros(k - 1))))
+
+
+def disk_margins(L: Any, omega: Sequence[float], skew: float = 0.0
+                 ) -> tuple[float, float, float]:
+    """Worst-case disk margin ``alpha``, disk gain margin (factor) and disk phase margin
+    (degrees) of ``L`` over ``omega``, perturbations in all loops at once and independent.
+
+    SISO: ``control.disk_margins``. MIMO: python-control needs slycot for the structured
+    norm of ``S + (skew - 1)/2 I``; without it :func:`structured_norm` computes the same
+    bound, and the margins follow by python-control's formulas.
+    """
+    import control
+
+    w = np.asarray(omega, dtype=float)
+    use_control = L.ninputs == 1 or _has_slycot()
+    if use_control:
+        dm, dgm_db, dpm = (float(v) for v in control.disk_margins(L, w, skew=skew))
+        return dm, (10 ** (dgm_db / 20.0) if math.isfinite(dgm_db) else dgm_db), dpm
+    k = L.ninputs
+    resp = np.asarray(L(1j * w)).reshape(k, k, w.size)
+    eye = np.eye(k)
+    mu = np.array([structured_norm(np.linalg.inv(eye + resp[:, :, i]) + 0.5 * (skew - 1) * eye)
+                   for i in range(w.size)])
+    dm = float(np.min(1.0 / mu))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g_min = (1 - 0.5 * dm * (1 - skew)) / (1 + 0.5 * dm * (1 + skew))
+        g_max = (1 + 0.5 * dm * (1 - skew)) / (1 - 0.5 * dm * (1 + skew))
+        gain = float(np.minimum(1 / g_min, g_max))
+    gain = math.inf if math.isnan(gain) else gain
+    if math.isinf(g_max):
+        phase = 90.0
+    else:
+        c = (1 + g_min * g_max) / (g_min + g_max)
+        phase = math.inf if abs(c) >= 1.0 else math.degrees(math.acos(c))
+    return dm, gain, phase
+
+
+def _has_slycot() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("slycot") is not None
 
 
 def connected_part(L: Any) -> Any:
@@ -209,5 +267,5 @@ def sigma_figure(loops: Sequence[Any], path: str | Path, omega: Sequence[float] 
     return out
 
 
-__all__ = ["LoopMargins", "bode_figure", "connected_part", "default_omega", "loop_margins",
-           "nyquist_figure", "sigma_figure"]
+__all__ = ["LoopMargins", "bode_figure", "connected_part", "default_omega", "disk_margins",
+           "loop_margins", "nyquist_figure", "sigma_figure", "structured_norm"]

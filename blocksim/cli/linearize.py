@@ -13,7 +13,7 @@ from blocksim.cli.common import EXIT_OK, UsageError, load_spec, overrides_of, sp
 
 def cmd_linearize(args: argparse.Namespace) -> int:
     """Linearise at an operating point and print A, B, C, D and the poles."""
-    from blocksim.analysis import linearize
+    from blocksim.analysis.linearize import linearize
 
     spec = load_spec(args)
     overrides = overrides_of(args)
