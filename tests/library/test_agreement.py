@@ -76,3 +76,18 @@ def test_plain_equals_compiled_for_every_block(tmp_path, fast_cache_dir, solver)
         a, b = fast[name], plain[name]
         s = max(float(np.max(np.abs(b))), 1e-300)
         np.testing.assert_allclose(a / s, b / s, rtol=0, atol=RTOL, err_msg=name)
+
+
+def test_batch_equals_one_by_one_for_every_block(tmp_path):
+    from blocksim.run.batch import simulate_batch
+
+    model = catalogue_diagram(tmp_path).build()
+    variants = [{"PID.kp": 1.0 + k, "LookupTable2D.values": np.full((3, 4), 0.5 * k),
+                 "DeadZone.upper": 0.2 + 0.3 * k} for k in range(3)]
+    kw = {"solver": "rk4", "dt": 1e-3, "log_dt": 1e-2, "fast": False}
+    batch = simulate_batch(model, 0.2, params=variants, min_batch=1, **kw)
+    assert batch.meta["path"] == "plain-batched" and batch.meta["failed"] == 0
+    for k, params in enumerate(variants):
+        one = bs.simulate(model, 0.2, params=params, **kw)
+        for name in one.signals:
+            np.testing.assert_array_equal(batch.results[k][name], one[name], err_msg=name)
