@@ -100,6 +100,11 @@ def run_scenario(
     """
     solver = dict(solver or {})
     out_dir = Path(out_dir)
+    missing = [n for n in SCENARIO_PARAMS if not _has_param(model, n)]
+    if missing:  # not an AHV loop: say so before any worker starts or any file is touched
+        raise bs.DiagramError(f"{model.name}: the AHV scenario needs the parameters "
+                              f"{', '.join(missing)} (the blocks V_cmd, h_cmd and unc of the "
+                              "AHV loop), which this diagram does not have")
     # Checked (and leftovers of killed runs removed) before anything runs.
     out = OutputFolder(out_dir, owned=SCENARIO_FILES)
     pool = None
@@ -114,6 +119,17 @@ def run_scenario(
     finally:
         if pool is not None:
             pool.close()
+
+
+#: The parameters :func:`run_scenario` reads (the commands' final values, the switch time of
+#: the uncertainty) and sets (its level Lambda).
+SCENARIO_PARAMS = ("V_cmd.final", "h_cmd.final", "unc.t_on", "unc.Lambda")
+def _has_param(model: bs.CompiledModel, name: str) -> bool:
+    try:
+        model.get_param(name)
+    except bs.DiagramError:
+        return False
+    return True
 
 
 #: What :func:`run_scenario` writes into its folder (replaced or dropped by the next call).
