@@ -59,6 +59,16 @@ DEADZONE_PARAMS = ParamLayout(lower=ANY_SIZE, upper=ANY_SIZE)
 (P_DZ_LOWER,) = DEADZONE_PARAMS.offsets()
 
 
+def _deadzone_rows(t, x, u, p, y):
+    """:class:`DeadZone` on a batch (rows of variants; :mod:`blocksim.backends.batch.forms`)."""
+    n = len(u)
+    for i in range(n):
+        v = u[i]
+        lo = p[P_DZ_LOWER + i]
+        hi = p[P_DZ_LOWER + n + i]
+        y[i] = np.where(v > hi, v - hi, np.where(v < lo, v - lo, 0.0 * v))
+
+
 class DeadZone(Block):
     """Dead zone: ``y = u - upper`` above ``upper``, ``u - lower`` below ``lower``, else 0.
 
@@ -66,6 +76,7 @@ class DeadZone(Block):
 
     scalar_kernel = True
     param_layout = DEADZONE_PARAMS
+    batch_forms = {"outputs_into": _deadzone_rows}
 
     def __init__(self, lower: Any = -0.5, upper: Any = 0.5, shape: Any = None,
                  unit: str | None = None):
@@ -132,6 +143,19 @@ MINMAX_PARAMS = ParamLayout(function=1, n_inputs=1)
 P_MM_FUNCTION, P_MM_N = MINMAX_PARAMS.offsets()
 
 
+def _minmax_rows(t, x, u, p, y):
+    """:class:`MinMax` on a batch (rows of variants)."""
+    n = int(np.max(p[P_MM_N]))
+    m = len(y)
+    big = p[P_MM_FUNCTION] == 1.0
+    for i in range(m):
+        best = u[i]
+        for k in range(1, n):
+            v = u[k * m + i]
+            best = np.where(np.where(big, v > best, v < best), v, best)
+        y[i] = best
+
+
 class MinMax(Block):
     """``y = min(u1, ..., un)`` or ``max(...)``, element-wise over inputs of one shape.
 
@@ -139,6 +163,7 @@ class MinMax(Block):
 
     scalar_kernel = True
     param_layout = MINMAX_PARAMS
+    batch_forms = {"outputs_into": _minmax_rows}
 
     def __init__(self, function: Literal["min", "max"] = "min", n_inputs: int = 2,
                  shape: Any = None, unit: str | None = None):
@@ -196,10 +221,18 @@ class Abs(Block):
         return {"dy_du": np.diag(np.sign(u))}
 
 
+def _sign_rows(t, x, u, p, y):
+    """:class:`Sign` on a batch (rows of variants)."""
+    for i in range(len(u)):
+        v = u[i]
+        y[i] = np.where(v > 0.0, 1.0, np.where(v < 0.0, -1.0, v * 0.0))
+
+
 class Sign(Block):
     """``y = sign(u)`` element-wise: 1, -1, or 0 at 0 (NaN stays NaN); slope 0 away from 0."""
 
     scalar_kernel = True
+    batch_forms = {"outputs_into": _sign_rows}
 
     def __init__(self, shape: Any = None):
         shp = _elementwise_shape(shape)

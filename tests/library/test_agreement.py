@@ -84,9 +84,10 @@ def test_batch_equals_one_by_one_for_every_block(tmp_path):
     model = catalogue_diagram(tmp_path).build()
     variants = [{"PID.kp": 1.0 + k, "LookupTable2D.values": np.full((3, 4), 0.5 * k),
                  "DeadZone.upper": 0.2 + 0.3 * k} for k in range(3)]
-    kw = {"solver": "rk4", "dt": 1e-3, "log_dt": 1e-2, "fast": False}
+    kw = {"solver": "rk4", "dt": 1e-2, "log_dt": 1e-2, "fast": False}
     batch = simulate_batch(model, 0.2, params=variants, min_batch=1, **kw)
     assert batch.meta["path"] == "plain-batched" and batch.meta["failed"] == 0
+    assert not {"DeadZone", "MinMax", "Sign"} & set(batch.meta["looped"])  # their batch forms
     for k, params in enumerate(variants):
         one = bs.simulate(model, 0.2, params=params, **kw)
         for name in one.signals:
