@@ -86,6 +86,9 @@ def decimate(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray
 #: measure it, about half of the drawing time); they fit the labels of Figs. 3-19.
 LEFT_IN, RIGHT_IN, TOP_IN, BOTTOM_IN, GAP_IN = 0.85, 0.15, 0.5, 0.45, 0.3
 
+#: zlib level of the PNGs (PIL's default is 6).
+PNG_COMPRESS_LEVEL = 1
+
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
 
@@ -177,7 +180,8 @@ def finish_figure(num: int, fig: Any, axes: np.ndarray, out_dir: Path) -> Path:
     fig.suptitle(f"Fig. {num}. {title}", fontsize=10)
     path = out_dir / f"{stem}.png"
     tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=DPI)
+    # zlib level 1: a third less encoding time than PIL's default 6, files about 10 % larger
+    fig.savefig(tmp, dpi=DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     tmp.replace(path)
     return path
 
