@@ -130,6 +130,11 @@ def read_npz(ref: str) -> dict[str, np.ndarray]:
     p = data_path(ref)
     raw = _read_bytes(p, ref)
     try:
+        with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+            size = sum(info.file_size for info in zf.infolist())
+        if size > MAX_DATA_BYTES:
+            raise DiagramError(f"data file {ref!r} unpacks to {size} bytes, more than the "
+                               f"limit of {MAX_DATA_BYTES}")
         with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             return {k: np.asarray(z[k], dtype=float) for k in z.files}
     except (ValueError, OSError, zipfile.BadZipFile, TypeError) as e:

@@ -183,3 +183,23 @@ def test_cli_reports_a_bad_table_file_with_exit_2(tmp_path):
     assert r.returncode == 2
     assert "t1.csv, line 2: 'x' is not a number" in r.stderr
     assert "d.toml" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_hostile_data_files_are_refused(tmp_path, monkeypatch):
+    import blocksim.library.datafiles as datafiles
+
+    monkeypatch.chdir(tmp_path)
+    np.savez_compressed("big.npz", breakpoints=np.arange(2.0), values=np.zeros(2),
+                        pad=np.zeros(100_000))
+    monkeypatch.setattr(datafiles, "MAX_DATA_BYTES", 50_000)
+    with pytest.raises(DiagramError, match="unpacks to"):
+        LookupTable1D(file="big.npz")
+    (tmp_path / "obj.npz").write_bytes(b"not a zip")
+    with pytest.raises(DiagramError, match="not a readable .npz"):
+        LookupTable1D(file="obj.npz")
+    (tmp_path / "t.txt").write_text("0,0\n1,1\n")
+    with pytest.raises(DiagramError, match=r"must end in \.csv or \.npz"):
+        LookupTable1D(file="t.txt")
+    (tmp_path / "folder.csv").mkdir()
+    with pytest.raises(DiagramError, match="not a regular file"):
+        LookupTable1D(file="folder.csv")
