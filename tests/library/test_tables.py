@@ -203,3 +203,24 @@ def test_hostile_data_files_are_refused(tmp_path, monkeypatch):
     (tmp_path / "folder.csv").mkdir()
     with pytest.raises(DiagramError, match="not a regular file"):
         LookupTable1D(file="folder.csv")
+
+
+def test_a_table_in_a_subsystem_file_is_read_beside_that_file(tmp_path):
+    top = tmp_path / "project"
+    top.mkdir()
+    (top / "lib").mkdir()
+    (top / "lib" / "aero.csv").write_text("0,1\n2,5\n")
+    (top / "lib" / "aero.toml").write_text(
+        'wires = ["c.y -> cl.u"]\n[blocks.c]\ntype = "Clock"\n'
+        '[blocks.cl]\ntype = "LookupTable1D"\nfile = "aero.csv"\n')
+    (top / "top.toml").write_text('[blocks.aero]\ntype = "subsystem"\n'
+                                       'file = "lib/aero.toml"\n')
+    d = DiagramFile.read(top / "top.toml").diagram()
+    assert evaluate(d.blocks["aero"].blocks["cl"], np.array([[1.0]]))[0] == pytest.approx(3.0)
+    # and one that climbs out of the top diagram's folder is refused
+    (top / "lib" / "aero.toml").write_text(
+        'wires = ["c.y -> cl.u"]\n[blocks.c]\ntype = "Clock"\n'
+        '[blocks.cl]\ntype = "LookupTable1D"\nfile = "../../aero.csv"\n')
+    (tmp_path / "aero.csv").write_text("0,1\n2,5\n")
+    with pytest.raises(DiagramFileError, match="outside the diagram's folder"):
+        DiagramFile.read(top / "top.toml").diagram()
