@@ -83,15 +83,38 @@ def test_servo_loop_at_other_points_is_the_same_loop():
 def test_servo_cli_prints_the_loop_and_margins(capsys, tmp_path):
     from blocksim.cli.main import main
 
-    bode, nyq = tmp_path / "bode.png", tmp_path / "nyq.png"
-    code = main(["linearize", str(SERVO), "--loop", "sat.y", "--margins", "--bode", str(bode),
-                 "--nyquist", str(nyq)])
+    code = main(["linearize", str(SERVO), "--loop", "sat.y", "--margins"])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "L(s) = (8) / (s^2 + 2 s)" in out
     assert "phase margin  38.6683 deg at 2.49924 rad/s" in out
     assert "gain margin   inf" in out and "delay margin" in out and "disk margin" in out
-    assert bode.stat().st_size > 1000 and nyq.stat().st_size > 1000
+
+
+def test_cli_bode_figure(capsys, tmp_path):
+    from blocksim.cli.main import main
+
+    bode = tmp_path / "bode.png"
+    assert main(["linearize", str(SERVO), "--loop", "sat.y", "--bode", str(bode)]) == 0
+    assert f"Bode plot saved to {bode}" in capsys.readouterr().out
+    assert bode.stat().st_size > 1000
+
+
+def test_nyquist_figure(tmp_path):
+    from blocksim.analysis.margins import nyquist_figure
+
+    L = loop_transfer(servo(), "sat.y")
+    out = nyquist_figure([L], tmp_path / "n.png", np.logspace(-2, 2, 100))
+    assert out.stat().st_size > 1000
+
+
+def test_singular_value_figure(tmp_path):
+    from blocksim.analysis.margins import sigma_figure
+
+    d, _, _ = mimo_pi_loop()
+    L = loop_transfer(d.build(), "c.y")
+    out = sigma_figure([L], tmp_path / "s.png", np.logspace(-2, 2, 100))
+    assert out.stat().st_size > 1000
 
 
 def test_cli_refuses_unknown_points_with_exit_2(capsys):
