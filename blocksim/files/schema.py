@@ -73,7 +73,8 @@ def check_solver(table: Mapping[str, Any], ctx: FileContext, path: tuple[str, ..
                 raise ctx.error(f"{key} must be a number, got {describe_value(v)}",
                                 path, key)
             try:
-                s[key] = float(v)
+                # a count stays a whole number (max_rhs); RunSettings.check() judges it
+                s[key] = v if key == "max_rhs" and isinstance(v, int) else float(v)
             except OverflowError:
                 raise ctx.error(f"{key} must be finite, got an integer of {len(str(v))} digits",
                                 path, key) from None
@@ -130,8 +131,7 @@ def check_layout(layout: dict, doc: Mapping[str, Any], ctx: FileContext, path: t
             hint = WIRES_HINT if k == "wires" else ""
             raise ctx.error(f"layout names {k!r}, which is not a block, input or output of "
                             "this diagram" + suggest(k, names) + hint, path, k)
-        if not (isinstance(v, list) and len(v) == 2 and all(is_number(x) and math.isfinite(x)
-                                                            for x in v)):
+        if not (isinstance(v, list) and len(v) == 2 and all(map(is_finite_number, v))):
             raise ctx.error(f"layout position of {k!r} must be [column, row] (two numbers), got "
                             f"{describe_value(v)}", path, k)
 

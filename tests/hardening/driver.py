@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import resource
 import signal
 import subprocess
@@ -100,7 +101,7 @@ def classify(case: Case, root: Path, code: int | None, stdout: str, stderr: str,
         return "escape", escaped
     if SENTINEL in stderr + stdout:
         return "escape", "a message shows the content of a file outside the tree"
-    if code == 2 and not _names_a_file(case, stderr):
+    if code == 2 and not (_names_a_file(case, stderr) or names_an_argument(stderr)):
         return "unnamed", (stderr.strip().splitlines() or ["(no message)"])[-1][:200]
     return "ok", ""
 
@@ -120,6 +121,12 @@ def _names_a_file(case: Case, stderr: str) -> bool:
     names |= {rel.rsplit("/", 1)[-1] for rel, _ in case.links}
     names |= {"pi.toml", "example_servo.toml", "example_sub.toml"}
     return any(n and n in stderr for n in names) or ".toml" in stderr
+
+
+def names_an_argument(stderr: str) -> bool:
+    """A refused command-line argument (``--t-end nan``): argparse's usage error names the
+    argument, which is where the bad input is (the file may be fine)."""
+    return re.search(r"^blocksim \w+: error: argument --[\w-]+", stderr, re.M) is not None
 
 
 def _limit_memory() -> None:  # pragma: no cover - runs in the child
