@@ -27,8 +27,9 @@ def test_every_type_has_an_example():
     assert not missing, f"add an example to tests/library/_examples.py for: {missing}"
 
 
-def catalogue_diagram(folder, seed: int = 7) -> bs.Diagram:
-    """Every example block, its inputs driven by random sines (vectors through a Mux)."""
+def catalogue_diagram(folder, seed: int = 7, types: list[str] | None = None) -> bs.Diagram:
+    """Every example block (or those of ``types``), its inputs driven by random sines
+    (vectors through a Mux)."""
     rng = np.random.default_rng(seed)
     d = bs.Diagram("catalogue")
     k = 0
@@ -40,7 +41,7 @@ def catalogue_diagram(folder, seed: int = 7) -> bs.Diagram:
                             rng.uniform(0, 6.3), rng.uniform(-0.5, 0.5)))
         return f"s{k}.y"
 
-    for name in builtin_types():
+    for name in builtin_types() if types is None else types:
         block = EXAMPLES[name](folder)
         d.add(name, block)
         for pname, port in block.input_ports.items():
@@ -78,10 +79,24 @@ def test_plain_equals_compiled_for_every_block(tmp_path, fast_cache_dir, solver)
         np.testing.assert_allclose(a / s, b / s, rtol=0, atol=RTOL, err_msg=name)
 
 
-def test_batch_equals_one_by_one_for_every_block(tmp_path):
+def continuous_types(folder) -> list[str]:
+    """The built-in types whose examples have neither a sample time nor zero-crossing guards
+    (a batch of hybrid blocks is tested with the hybrid engine, tests/hybrid)."""
+    out = []
+    for name in builtin_types():
+        b = EXAMPLES[name](folder)
+        if getattr(b, "n_guards", 0) == 0 and getattr(b, "sample_time", None) == getattr(
+                bs.Block, "sample_time", None):
+            out.append(name)
+    return out
+
+
+def test_batch_equals_one_by_one_for_every_continuous_block(tmp_path):
     from blocksim.run.batch import simulate_batch
 
-    model = catalogue_diagram(tmp_path).build()
+    types = continuous_types(tmp_path)
+    assert {"LookupTable2D", "PID", "DeadZone", "RateLimiter", "Pulse"} <= set(types)
+    model = catalogue_diagram(tmp_path, types=types).build()
     variants = [{"PID.kp": 1.0 + k, "LookupTable2D.values": np.full((3, 4), 0.5 * k),
                  "DeadZone.upper": 0.2 + 0.3 * k} for k in range(3)]
     kw = {"solver": "rk4", "dt": 1e-2, "log_dt": 1e-2, "fast": False}
