@@ -212,8 +212,11 @@ def check_entry(ctx: FileContext, path: tuple[str, ...], target: str, v: Any) ->
     elif dist == "linspace":
         if not (isinstance(args, list) and len(args) == 3 and all(map(is_number, args))
                 and isinstance(args[2], int) and args[2] >= 1
-                and all(math.isfinite(a) for a in args)):
+                and all(map(is_finite_number, args[:2]))):
             raise bad("must be [lo, hi, n] (finite numbers, n a positive integer)")
+        if args[2] > MAX_CASES:  # before the points are made: 1e9 of them would not fit
+            raise ctx.error(f"{target!r}: linspace has n = {args[2]} points, more than the "
+                            f"{MAX_CASES} cases a campaign may have (MAX_CASES)", path, target)
     elif dist == "sign":
         if not (is_number(args) and math.isfinite(args) and args > 0):
             raise bad("must be a positive number a (the corners -a and +a)")

@@ -1,12 +1,19 @@
 """Found by the 200-case stress run of this round: a layout position too large for a float
-(a traceback in ``check`` and ``run``), and a refused command-line argument counted as an
-exit 2 that names nothing (argparse names the argument, which is where the bad input is)."""
+(a traceback in ``check`` and ``run``); a campaign ``linspace`` of 10^9 points (a memory
+error: the points were made before the case limit was checked); and a refused command-line
+argument counted as an exit 2 that names nothing (argparse names the argument, which is
+where the bad input is)."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
+import pytest
+
 from blocksim.cli import main
+
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -31,3 +38,31 @@ def test_a_refused_argument_counts_as_named():
     assert names_an_argument("blocksim run: error: argument --t-end: 'nan' is not a finite "
                               "number\n")
     assert not names_an_argument("blocksim: error: something went wrong\n")
+
+
+CAMPAIGN = """\
+[campaign]
+name = "many"
+diagram = "servo.toml"
+
+[sets.grid]
+[sets.grid.vary]
+"kp.k" = {{ linspace = [1.0, {hi}, {n}] }}
+"""
+
+
+@pytest.mark.parametrize(("hi", "n", "words"), [
+    ("12.0", "1000000000", "linspace has n = 1000000000 points, more than the 10000000 cases"),
+    ("1" + "0" * 400, "3", "must be [lo, hi, n] (finite numbers"),
+])
+def test_a_linspace_too_large_is_refused_before_it_is_made(tmp_path, monkeypatch, capsys, hi,
+                                                           n, words):
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(DIAGRAMS / "example_servo.toml", tmp_path / "servo.toml")
+    camp = write(tmp_path, "camp.toml", CAMPAIGN.format(hi=hi, n=n))
+    code = main(["sweep", str(camp), "--out", "o", "--workers", "0", "--no-plots",
+                 "--progress", "never", "--limit", "2"])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "Traceback" not in err and words in err
+    assert "camp.toml: [sets.grid.vary] (line 7): 'kp.k'" in err
