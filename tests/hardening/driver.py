@@ -134,9 +134,14 @@ def _limit_memory() -> None:  # pragma: no cover - runs in the child
 
 
 def run_subprocess(case: Case, root: Path, *, timeout: float = 30.0, t_end: float = 0.05,
-                   run: bool = True, check: bool = True,
-                   fast: bool | None = None) -> list[Outcome]:
-    """Materialise ``case`` under ``root`` and run its commands in subprocesses."""
+                   run: bool = True, check: bool = True, fast: bool | None = None,
+                   run_after_refusal: bool = True) -> list[Outcome]:
+    """Materialise ``case`` under ``root`` and run its commands in subprocesses.
+
+    ``run_after_refusal=False`` (the stress mode) leaves out ``run`` when ``check`` refused
+    the file (a correct exit 2) and the case adds no run arguments: ``run`` loads the file
+    through the same loader and checks, so it would only repeat the refusal.
+    """
     path = case.materialize(root)
     env = dict(os.environ, PYTHONPATH=str(REPO), COLUMNS="100")
     if fast is not None:
@@ -163,6 +168,9 @@ def run_subprocess(case: Case, root: Path, *, timeout: float = 30.0, t_end: floa
                                    before)
         outcomes.append(Outcome(case, cmd, None if timed_out else proc.returncode, stdout,
                                 stderr, time.perf_counter() - t0, verdict, reason))
+        if (not run_after_refusal and cmd[0] == "check" and verdict == "ok"
+                and proc.returncode == 2 and not case.run_args):
+            break
     return outcomes
 
 

@@ -33,7 +33,8 @@ def run_one(seed: int, index: int, timeout: float, only: list[str] | None) -> li
     case = make_case(seed, index, mutation=mutation)
     with tempfile.TemporaryDirectory(prefix="blocksim-hardening-") as tmp:
         # Alternate the default (compiled when possible) and the plain path.
-        return run_subprocess(case, Path(tmp), timeout=timeout, fast=None if index % 2 else False)
+        return run_subprocess(case, Path(tmp), timeout=timeout, fast=None if index % 2 else False,
+                              run_after_refusal=False)
 
 
 def save_failure(folder: Path, outcome: Outcome) -> Path:
