@@ -17,6 +17,7 @@ import math
 import types
 
 from . import _model_generated as _gen
+from .compiled_kernels import CompiledAliases
 
 _SCALAR_NP = types.SimpleNamespace(sin=math.sin, cos=math.cos, exp=math.exp, sqrt=math.sqrt)
 
@@ -37,8 +38,11 @@ channel_map = _env["channel_map"]
 channel_terms = _env["channel_terms"]
 channel_jacobian = _env["channel_jacobian"]
 
+_NAMES = ("rhs", "rhs_jacobian", "aero", "channel_map", "channel_terms", "channel_jacobian")
+
 #: Re-bound function -> its numpy-bound original: the compiled path calls the originals (numba
-#: compiles those; it cannot compile functions whose ``np`` is a namespace of math functions).
-COMPILED_ALIASES = {_env[_name]: getattr(_gen, _name)
-                    for _name in ("rhs", "rhs_jacobian", "aero", "channel_map", "channel_terms",
-                                  "channel_jacobian")}
+#: compiles those; it cannot compile functions whose ``np`` is a namespace of math functions),
+#: as numba dispatchers cached on disk once per machine
+#: (:class:`ahv_blocks.compiled_kernels.CompiledAliases`).
+COMPILED_ALIASES = CompiledAliases({_env[_name]: getattr(_gen, _name) for _name in _NAMES},
+                                   cached=[getattr(_gen, _name) for _name in _NAMES])

@@ -92,9 +92,11 @@ def _true_params_array(u: Any, p: Any) -> Any:
 #: The compiled aliases of the blocks here (:attr:`blocksim.Block.compiled_aliases`): the
 #: generated equations re-bound to :mod:`math`, :func:`as_floats`, :func:`true_params` and
 #: the list-based solve stand for their numba-compatible originals (array versions: the
-#: same arithmetic).
-COMPILED_ALIASES = {**K.COMPILED_ALIASES, as_floats: _as_array,
-                    true_params: _true_params_array, M.solve_small: solve_small_array}
+#: same arithmetic); the generated equations and the solve are compiled once per machine
+#: (:mod:`ahv_blocks.compiled_kernels`).
+COMPILED_ALIASES = K.COMPILED_ALIASES.merged(
+    {as_floats: _as_array, true_params: _true_params_array, M.solve_small: solve_small_array},
+    cached=[solve_small_array])
 
 
 def resolve_params(params: Any) -> M.AHVParams:

@@ -1,0 +1,50 @@
+"""The AHV blocks' large kernels: numba dispatchers cached on disk, made on first use."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from ahv_blocks import _model_generated as G
+from ahv_blocks import _plain_kernels as K
+from ahv_blocks import plant
+from ahv_blocks.compiled_kernels import CompiledAliases
+from ahv_blocks.small_linalg import solve_small, solve_small_array
+
+
+def test_importing_the_blocks_does_not_import_numba():
+    code = "import sys, ahv_blocks.plant, ahv_blocks.registry; print('numba' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_generated_equations_and_solve_are_cached_dispatchers():
+    numba = pytest.importorskip("numba")
+    from numba.core.dispatcher import Dispatcher
+
+    aliases = plant.COMPILED_ALIASES
+    for name in ("rhs", "aero", "channel_terms", "channel_jacobian"):
+        disp = aliases[getattr(K, name)]
+        assert isinstance(disp, Dispatcher) and disp.py_func is getattr(G, name)
+        assert type(disp._cache).__name__ == "FunctionCache"  # numba's disk cache
+    solve = aliases[solve_small]
+    assert isinstance(solve, Dispatcher) and solve.py_func is solve_small_array
+    # the small ones stay plain functions, for the converter to inline
+    assert not isinstance(aliases[plant.true_params], Dispatcher)
+    assert numba is not None
+
+
+def test_compiled_aliases_mapping():
+    def a(x):
+        return x
+
+    def b(x):
+        return x
+
+    al = CompiledAliases({a: b})
+    assert list(al) == [a] and len(al) == 1 and al[a] is b
+    merged = al.merged({b: a})
+    assert set(merged) == {a, b} and merged[b] is a
