@@ -25,6 +25,12 @@ def uses_events(lower: float, upper: float, reset: str) -> bool:
     return reset != "none" or math.isfinite(float(lower)) or math.isfinite(float(upper))
 
 
+def bound_mode(x: float, lower: float, upper: float) -> float:
+    """The mode of a :class:`LimitedIntegrator` whose state is ``x``: +1.0 at the upper
+    bound, -1.0 at the lower one, 0.0 inside."""
+    return 1.0 if x >= upper else (-1.0 if x <= lower else 0.0)
+
+
 class Integrator(Block):
     """``x' = u``, ``y = x``, starting from ``x0``; optionally limited and resettable.
 
@@ -73,16 +79,18 @@ class Integrator(Block):
 class LimitedIntegrator(Integrator):
     """The scalar :class:`Integrator` with bounds and a reset, through zero-crossing events.
 
-    States ``[x, mode]``: ``mode`` is 0 (free), +1 (held at ``upper``) or -1 (held at
-    ``lower``), constant between events. While free, ``x' = u``; while held, ``x' = 0``.
-    Guards (only those the instance uses, in this order): ``reset`` (the ``reset`` input minus
-    ``reset_threshold``, in the declared direction), ``upper`` (``x - upper`` rising, while
-    free), ``lower`` (``x - lower`` falling, while free) and ``release`` (while held, the input
-    turning inward: ``u`` falling through 0 at the upper bound, ``-u`` at the lower one).
-    Reset maps: ``upper``/``lower`` set ``x`` to the bound and hold it, ``release`` frees it,
-    ``reset`` sets ``x`` to ``x0`` or to the ``reset_value`` input (clipped to the bounds)
-    and frees it. Ports: ``u``, then ``reset`` and ``reset_value`` when used; ``y = x``.
-    ``Integrator(...)`` with limits or a reset builds this block.
+    States ``[x, mode]``: ``mode`` is 0 (free), +1 (at ``upper``) or -1 (at ``lower``),
+    constant between events. Free, ``x' = u``; at the upper bound ``x' = min(u, 0)`` (held
+    while ``u`` pushes outward, leaving as soon as it turns inward), at the lower bound
+    ``x' = max(u, 0)``. Guards (only those the instance uses, in this order): ``reset`` (the
+    ``reset`` input minus ``reset_threshold``, in the declared direction), ``upper``
+    (``x - upper`` rising), ``lower`` (``x - lower`` falling) and ``release`` (at a bound, the
+    input turning inward: ``u`` falling through 0 at the upper bound, ``-u`` at the lower
+    one). Reset maps: ``upper``/``lower`` set ``x`` to the bound (exactly) and its mode,
+    ``release`` frees it, ``reset`` sets ``x`` to ``x0`` or to the ``reset_value`` input
+    (clipped to the bounds; the mode of the bound it lands on). An ``x0`` at a bound starts
+    in that bound's mode. Ports: ``u``, then ``reset`` and ``reset_value`` when used;
+    ``y = x``. ``Integrator(...)`` with limits or a reset builds this block.
     """
 
     scalar_kernel = True
@@ -125,7 +133,7 @@ class LimitedIntegrator(Integrator):
         self.guard_directions = tuple(dirs)
         self.terminal = (False,) * len(names)
         Block.__init__(self, inputs=ins, outputs={"y": Port(unit=unit, reads=())}, n_states=2,
-                       x0=[x0f, 0.0], state_names=["x", "mode"],
+                       x0=[x0f, bound_mode(x0f, lower, upper)], state_names=["x", "mode"],
                        params={"lower": lower, "upper": upper, "threshold": reset_threshold,
                                "x0": x0f})
 
@@ -135,9 +143,12 @@ class LimitedIntegrator(Integrator):
 
     @staticmethod
     def derivatives(t, x, u, p):
-        if x[1] == 0.0:
-            return (u[0], 0.0)
-        return (0.0, 0.0)
+        mode = x[1]
+        if mode > 0.0 and x[0] >= p[P_LI_UPPER]:
+            return (min(u[0], 0.0), 0.0)
+        if mode < 0.0 and x[0] <= p[P_LI_LOWER]:
+            return (max(u[0], 0.0), 0.0)
+        return (u[0], 0.0)
 
     @staticmethod
     def guards_into(t, x, u, p, g):
@@ -147,18 +158,14 @@ class LimitedIntegrator(Integrator):
             k = 1
         if len(g) > k:
             mode = x[1]
-            if mode == 0.0:
-                g[k] = x[0] - p[P_LI_UPPER]
-                g[k + 1] = x[0] - p[P_LI_LOWER]
-                g[k + 2] = 1.0
-            elif mode > 0.0:
-                g[k] = -1.0
-                g[k + 1] = 1.0
+            g[k] = x[0] - p[P_LI_UPPER]
+            g[k + 1] = x[0] - p[P_LI_LOWER]
+            if mode > 0.0:
                 g[k + 2] = u[0]
-            else:
-                g[k] = -1.0
-                g[k + 1] = 1.0
+            elif mode < 0.0:
                 g[k + 2] = -u[0]
+            else:
+                g[k + 2] = 1.0
 
     def reset(self, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray,
               k: int) -> np.ndarray:
@@ -173,12 +180,7 @@ class LimitedIntegrator(Integrator):
             return np.array([float(x[0]), 0.0])
         value = float(u[2]) if len(u) > 2 else float(p[P_LI_X0])
         value = min(max(value, lower), upper)
-        mode = 0.0
-        if value >= upper and u[0] > 0.0:
-            mode = 1.0
-        elif value <= lower and u[0] < 0.0:
-            mode = -1.0
-        return np.array([value, mode])
+        return np.array([value, bound_mode(value, lower, upper)])
 
     def jacobian(self, t, x, u, p):
         return None

@@ -83,9 +83,17 @@ def test_limited_integrator_guards_follow_its_mode():
     p = b.param_vector()
     g = np.zeros(4)
     b.guards_into(0.0, np.array([0.5, 0.0]), np.array([3.0, -0.2, 7.0]), p, g)
-    np.testing.assert_array_equal(g, [-0.2, -1.5, 1.5, 1.0])  # free: the bounds are armed
+    np.testing.assert_array_equal(g, [-0.2, -1.5, 1.5, 1.0])  # free: no release to watch
     b.guards_into(0.0, np.array([2.0, 1.0]), np.array([3.0, -0.2, 7.0]), p, g)
-    assert g[3] == 3.0 and g[1] < 0 < g[2]  # held at upper: only the release is armed
+    np.testing.assert_array_equal(g, [-0.2, 0.0, 3.0, 3.0])  # at upper: the release is u
+    # at a bound the state holds while the input pushes outward and leaves when it turns
+    assert b.derivatives(0.0, np.array([2.0, 1.0]), np.array([3.0]), p) == (0.0, 0.0)
+    assert b.derivatives(0.0, np.array([2.0, 1.0]), np.array([-3.0]), p) == (-3.0, 0.0)
+    assert b.derivatives(0.0, np.array([-1.0, -1.0]), np.array([-3.0]), p) == (0.0, 0.0)
+    assert b.derivatives(0.0, np.array([0.5, 1.0]), np.array([3.0]), p) == (3.0, 0.0)
+    # an x0 at a bound starts in that bound's mode
+    assert Integrator(1.0, upper=1.0).x0.tolist() == [1.0, 1.0]
+    assert Integrator(-1.0, lower=-1.0).x0.tolist() == [-1.0, -1.0]
     # the resets: to a bound and held, freed, and to the reset value (clipped to the bounds)
     x, u = np.array([2.0, 0.0]), np.array([3.0, 0.0, 7.0])
     np.testing.assert_array_equal(b.reset(0.0, x, u, p, 1), [2.0, 1.0])

@@ -86,6 +86,24 @@ def test_limited_integrator_holds_at_its_bounds(path):
                                atol=TOL)
 
 
+@pytest.mark.parametrize("path", list(PATHS))
+def test_limited_integrator_starting_at_a_bound_holds_there(path):
+    # x0 = upper with u = 1 - t pushing outward: held until t = 1, then x = 1 - (t - 1)^2 / 2
+    # down to the lower bound -0.2 at t = 1 + sqrt(2.4), held there (u < 0) to the end
+    d = bs.Diagram("at_bound")
+    d.add("u", Expression("1 - t"))
+    d.add("i", Integrator(1.0, lower=-0.2, upper=1.0))
+    d.connect("u.y", "i.u")
+    res = run(d, 3.0, path)
+    t_low = 1.0 + math.sqrt(2.4)
+    exact = np.where(res.t < 1.0, 1.0, np.where(res.t < t_low, 1.0 - (res.t - 1.0) ** 2 / 2,
+                                                 -0.2))
+    assert np.max(np.abs(res["i.y"] - exact)) < TOL
+    ev = events_of(res)
+    assert [g for _, _, g in ev] == ["release", "lower"]
+    np.testing.assert_allclose([t for t, _, _ in ev], [1.0, t_low], rtol=0, atol=TOL)
+
+
 @pytest.mark.parametrize("fast", [False, True], ids=["plain", "compiled"])
 def test_batches_with_events_equal_single_runs(fast):
     cases = [(limited_diagram(), "i.upper", np.array([0.3, 0.5, 0.7, 0.9]), "i.y"),
