@@ -248,11 +248,11 @@ def _scaling(d: dict[str, Any]) -> list[str]:
 #: Rows of the main-job phase table: key in ``median_s`` -> what it covers.
 _PHASE_ROWS = {
     "startup": "start-up: interpreter, imports, reading the file, building the model",
-    "simulations": "the simulations",
+    "simulations": "the simulations (the first loads the compiled plan)",
     "metrics": "signal columns and metrics",
-    "npz": "`result.npz` (one per Lambda)",
-    "csv": "`signals.csv` (one per Lambda)",
-    "figures": "Figs. 3-19 (17 PNGs)",
+    "npz": "`result.npz` (one per Lambda; written beside the next run: the wait for it)",
+    "csv": "`signals.csv` (one per Lambda; written beside the next run: the wait for it)",
+    "figures": "Figs. 3-19 (17 PNGs, drawn by worker processes: the wait after the last run)",
     "summary": "`summary.json` and the printed table",
 }
 
@@ -273,6 +273,10 @@ def _main_job(j: dict[str, Any] | None) -> list[str]:
     for key, what in _PHASE_ROWS.items():
         if key in med:
             out.append(f"| {what} | {_s(med[key])} s | {100 * med[key] / tot:.0f} % |")
+    if "median_total_over_runs" in j:
+        out += ["", f"The runs' own `wall_time` in `summary.json`: {_s(med['runs_wall_time'])} s "
+                f"summed (median); the whole command is {j['median_total_over_runs']:.2f}x that "
+                "(the median of the runs' ratios)."]
     sizes = j.get("bytes_by_type") or {}
     if sizes:
         out += ["", "Files written: " + ", ".join(
@@ -304,6 +308,13 @@ def batch_render(d: dict[str, Any]) -> list[str]:
     from bench import batch_bench
 
     return batch_bench.render(d)
+
+
+def firstrun_render(d: dict[str, Any]) -> list[str]:
+    """Part (h), rendered by its own module."""
+    from bench.parts import first_run
+
+    return first_run.render(d)
 
 
 def check_render(d: dict[str, Any]) -> list[str]:
@@ -365,7 +376,8 @@ def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
                 ("profile", "## (d) Where the main job's time goes", _profile),
                 ("batch", "## (e) Batches: runs per second", batch_render),
                 ("ahvfloor", "## (f) AHV floor", ahvfloor_render),
-                ("check", "## (g) blocksim check of the 2,000-block chain", check_render)]
+                ("check", "## (g) blocksim check of the 2,000-block chain", check_render),
+                ("firstrun", "## (h) The main job's first run, by phase", firstrun_render)]
     for key, title, fn in sections:
         d = parts.get(key)
         out += ["", title, ""]

@@ -8,7 +8,7 @@ Run from the repository root with blocksim's environment::
     python bench/run_all.py --skip-peers     # blocksim and the floors only
     python bench/run_all.py --report-only    # RESULTS.md again from bench/_out/*.json
     python bench/run_all.py --only tdndo     # one part (tdndo, ahv, scaling, profile, batch,
-                                             # ahvfloor, check)
+                                             # ahvfloor, check, firstrun)
                                              # or entry (blocksim, floors, pathsim, bdsim,
                                              # control, simupy)
 
@@ -49,6 +49,9 @@ Parts:
 (g) ``check`` — ``blocksim check`` of the 2,000-block chain of part (c) in a fresh subprocess,
     against the requirement of under 5 s wall (``bench/parts/check_time.py``), with chains of
     500 to 4,000 blocks for the growth and a three-block diagram for start-up and imports.
+(h) ``firstrun`` — the main job's first run with empty compile caches, then warm, in fresh
+    interpreters, by phase (import, load, build, compile, simulate, write; the total and the
+    CPU time): ``bench/parts/first_run.py``, also ``python -m bench.parts.first_run``.
 """
 
 from __future__ import annotations
@@ -75,12 +78,13 @@ from bench.parts.ahv_floor import part_ahvfloor  # noqa: E402
 from bench.parts.ahv_job import part_ahv  # noqa: E402
 from bench.parts.check_time import part_check  # noqa: E402
 from bench.parts.common import BENCH, log, machine_load  # noqa: E402
+from bench.parts.first_run import part_first_run  # noqa: E402
 from bench.parts.main_job import part_profile  # noqa: E402
 from bench.parts.scaling import part_scaling  # noqa: E402
 from bench.parts.tdndo_loop import TDNDO_ENTRIES, part_tdndo  # noqa: E402
 
 OUT = BENCH / "_out"
-PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor", "check")
+PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor", "check", "firstrun")
 
 
 def parse_only(only: str | None) -> tuple[set[str], set[str]]:
@@ -143,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         "ahvfloor": lambda: (part_ahvfloor(160.0, runs=1, rounds=9) if args.quick
                              else part_ahvfloor(300.0)),
         "check": lambda: part_check(runs=1 if args.quick else 3),
+        "firstrun": part_first_run,
     }
     for part in PARTS:
         if part not in parts or args.report_only:

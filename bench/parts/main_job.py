@@ -66,9 +66,15 @@ def main_job_phases(t_end: float | None, runs: int = 3) -> dict[str, Any]:
             got = json.loads(res.read_text())
             ph = {k: float(v) for k, v in got["phases"].items()}
             ph["startup"] = wall - sum(ph.values())
-            samples.append({"total": wall, **ph})
+            # the issue's yardstick: the whole command against the sum of its runs' own
+            # wall_time in summary.json (the same run, so the machine's load cancels)
+            summary = json.loads((out / "summary.json").read_text())
+            runs_wall = sum(float(r.get("wall_time", 0.0)) for r in summary["runs"].values())
+            samples.append({"total": wall, **ph, "runs_wall_time": runs_wall,
+                            "total_over_runs": wall / runs_wall if runs_wall > 0 else None})
             log(f"  run {i + 1}: {wall:.1f} s (" + ", ".join(
-                f"{k} {ph.get(k, 0.0):.2f}" for k in MAIN_JOB_PHASES) + ")")
+                f"{k} {ph.get(k, 0.0):.2f}" for k in MAIN_JOB_PHASES) + f"; runs' wall_time "
+                f"{runs_wall:.2f} s, total / that {wall / max(runs_wall, 1e-9):.2f})")
             if i == 0:
                 for f in sorted(out.rglob("*")):
                     if f.is_file():
@@ -77,7 +83,9 @@ def main_job_phases(t_end: float | None, runs: int = 3) -> dict[str, Any]:
     return {"status": "ok", "command": f"blocksim run {AHV_TOML.relative_to(ROOT)} {flag}",
             "fast": fast_ok, "fast_note": why, "t_end": t_end, "runs": samples,
             "median_s": {k: statistics.median(v.get(k, 0.0) for v in samples)
-                         for k in ("total", *MAIN_JOB_PHASES)},
+                         for k in ("total", *MAIN_JOB_PHASES, "runs_wall_time")},
+            "median_total_over_runs": statistics.median(
+                v["total_over_runs"] for v in samples if v["total_over_runs"] is not None),
             "bytes_by_type": sizes}
 
 
