@@ -146,6 +146,29 @@ def part_stiff(t_end: float = T_END, rounds: int = 3) -> dict[str, Any]:
     return out
 
 
+def render(d: dict[str, Any]) -> list[str]:
+    """The part's section of ``bench/RESULTS.md``."""
+    rows = [f"Van der Pol, mu = {d['mu']:g}, 0..{d['t_end']:g} s, Radau at rtol = "
+            f"{d['rtol']:g}, atol = {d['atol']:g}; median of {d['rounds']} interleaved rounds "
+            "(each entry once per round).", "",
+            "| entry | wall (median) | runs | RHS evaluations | end state vs solve_ivp |",
+            "|---|---|---|---|---|"]
+    ref = d["solve_ivp_fused_jac"]
+    rows.append(f"| solve_ivp, fused numba RHS + analytic Jacobian | {ref['wall_s']:.2f} s | "
+                + ", ".join(f"{v:.2f}" for v in ref["runs"]) + f" | {ref['nfev']} | - |")
+    for key, label in (("blocksim_compiled_jac", "blocksim compiled, diagram Jacobian"),
+                       ("blocksim_compiled_no_jac", "blocksim compiled, no Jacobian "
+                                                    "(scipy differences)")):
+        e = d[key]
+        rows.append(f"| {label} | {e['wall_s']:.2f} s | "
+                    + ", ".join(f"{v:.2f}" for v in e["runs"])
+                    + f" | {e['n_rhs']} | {e['end_error']:.2g} |")
+    rows += ["", "Ratio blocksim (diagram Jacobian) / solve_ivp: "
+             f"{d['ratio_compiled_jac_over_solve_ivp']:.3f} (median), per round "
+             + ", ".join(f"{v:.3f}" for v in d["ratio_per_round"]) + "."]
+    return rows
+
+
 def main() -> int:
     """Run the part, print it, write ``bench/_out/stiff.json``."""
     res = part_stiff(float(sys.argv[1]) if len(sys.argv) > 1 else T_END)
