@@ -37,7 +37,11 @@ EXPRESSIONS = (
     "ｅｘｐ(t)", "min()", "clip(e)", "e[0]", "u[5]", "sin(exp(1000*t))", "1/0", "t**-1",
     "(" * 400 + "t" + ")" * 400, "t" + "+t" * 20000, "9**9**9", "exp(1e308)", "", "t t",
     "t +", "sqrt(-1)", "log(0)", "e.real", "[t, t]", "{t}", "t if t else 1", "import os",
-    "\ufefft", "t\n+1", "nan", "inf")
+    "\ufefft", "t\n+1", "nan", "inf",
+    # indexing, tables and logic: refused at build, or clamped / NaN at run time
+    "u[99999999999999999999]", "u[-4]", "not u", "u[u]", "u[0:2]", "u[1.5]", "u[(x := 0)]",
+    "u[1e308*1e308*t]", "u[sqrt(-1 + 0*t)]", "interp(t, u, u)", "0 < t < 1 and not t or t",
+    "not " * 1000 + "t")
 WIRE_STRINGS = (
     "", "->", "a.y ->", "-> b.u", "nope.y -> nope.u", "{src} -> {dst}", "{src}.nope -> {dst}",
     "{srcb}.y[99] -> {dst}", "{srcb}.y[-1] -> {dst}", "{srcb}.y[1:0] -> {dst}",
