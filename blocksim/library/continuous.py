@@ -36,7 +36,7 @@ class Integrator(Block):
 
     Ports: ``u`` in, ``y`` out (``y`` does not read ``u``), of the shape of ``x0`` (or
     ``shape``). Without ``lower``/``upper``/``reset`` this is the plain integrator (any
-    shape, no events). With any of them the block is a :class:`LimitedIntegrator` (scalar;
+    shape, no events). With any of them the block is a ``LimitedIntegrator`` (scalar;
     see there): ``lower``/``upper`` bound the state (held at a bound while ``u`` pushes
     outward), ``reset`` (``"rising"``, ``"falling"`` or ``"either"``) adds an input ``reset``
     whose crossing of ``reset_threshold`` in that direction resets the state to ``x0``, or to
@@ -77,7 +77,7 @@ class Integrator(Block):
 
 
 class LimitedIntegrator(Integrator):
-    """The scalar :class:`Integrator` with bounds and a reset, through zero-crossing events.
+    """The scalar ``Integrator`` with bounds and a reset, through zero-crossing events.
 
     States ``[x, mode]``: ``mode`` is 0 (free), +1 (at ``upper``) or -1 (at ``lower``),
     constant between events. Free, ``x' = u``; at the upper bound ``x' = min(u, 0)`` (held

@@ -127,7 +127,7 @@ class DiscreteStateSpace(Block):
     vector; it reads ``u`` only when ``D`` is not zero). Parameters: the matrices, ``Ts``,
     ``offset``, ``x0`` the initial state, or ``u0`` to start at rest for the constant input
     ``u0`` (``x0 = (I - A)^-1 B u0``). ``LTI(sys)`` of a python-control system with
-    ``dt > 0`` builds this block (:meth:`from_system`).
+    ``dt > 0`` builds this block (``from_system``).
     """
 
     scalar_kernel = True
@@ -220,7 +220,7 @@ class DiscreteTransferFunction(DiscreteStateSpace):
     Realised in controllable canonical form (``scipy.signal.tf2ss``). ``num`` must not be of
     higher degree than ``den`` (a causal system). Ports ``u``, ``y`` (scalars); ``y`` reads
     ``u`` when the degrees are equal. Parameters: ``num``, ``den``, ``Ts``, ``offset``,
-    ``x0``/``u0`` as for :class:`DiscreteStateSpace`.
+    ``x0``/``u0`` as for ``DiscreteStateSpace``.
     """
 
     def __init__(self, num: Any, den: Any, Ts: float, offset: float = 0.0, x0: Any = None,

@@ -32,7 +32,7 @@ class LTI(Block):
     that starts at the trim value instead of at zero.
 
     A discrete system (``dt > 0``, e.g. ``control.tf([0.1], [1, -0.9], 0.01)``) gives a
-    :class:`~blocksim.library.discrete.DiscreteStateSpace` at the period ``dt`` (same
+    ``DiscreteStateSpace`` (blocksim.library.discrete) at the period ``dt`` (same
     realisation, ``x0``/``u0``/units passed on; ``u0`` means ``x0 = (I - A)^-1 B u0``).
     """
 
