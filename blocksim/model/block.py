@@ -54,6 +54,7 @@ import numpy as np
 from blocksim.errors import DiagramError, suggest
 from blocksim.model.params import ParamLayout, PortLayout, check_layout
 from blocksim.model.ports import Port
+from blocksim.model.sample import CONTINUOUS, SampleTime
 
 Kernel = Callable[[float, np.ndarray, np.ndarray, np.ndarray], Any]
 #: ``f(t, x, u, p, out) -> None``: writes its values into ``out``.
@@ -65,6 +66,10 @@ def _no_outputs(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
 
 
 def _no_derivatives(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
+    return ()
+
+
+def _no_guards(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple:
     return ()
 
 
@@ -124,6 +129,16 @@ class Block:
     batch_forms: ClassVar[Mapping[str, Callable[..., Any]]] = {}
     #: Plain-path accelerator -> numba-compatible original (see the class docstring).
     compiled_aliases: ClassVar[Mapping[Callable[..., Any], Callable[..., Any]]] = {}
+    #: The block's rate (:mod:`blocksim.model.sample`). A discrete block sets
+    #: ``self.sample_time = discrete(Ts)`` from its constructor arguments; its ``n_states``
+    #: are then its discrete states, updated by :attr:`update` at its sample hits.
+    sample_time: SampleTime = CONTINUOUS
+    #: Number of zero-crossing guards (:attr:`guards`); with their directions (+1 rising,
+    #: -1 falling, 0 either), names, and whether each ends the run when it fires.
+    n_guards: int = 0
+    guard_directions: tuple[int, ...] = ()
+    guard_names: tuple[str, ...] = ()
+    terminal: tuple[bool, ...] = ()
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Block:
         # Remember the constructor call so the block can be written back to a diagram file.
@@ -193,6 +208,74 @@ class Block:
     outputs_into: InPlaceKernel | None = None
     #: Optional in-place form of ``derivatives``: ``derivatives_into(t, x, u, p, dx)``.
     derivatives_into: InPlaceKernel | None = None
+    #: A discrete block's update ``x[k+1] = update(t_k, x[k], u[k], p)`` (``n_states``
+    #: values), called at its sample hits; or the in-place ``update_into(t, x, u, p, xn)``.
+    update: Kernel | None = None
+    update_into: InPlaceKernel | None = None
+    #: Zero-crossing guards ``guards(t, x, u, p)`` -> ``n_guards`` values (numba's subset), or
+    #: the in-place ``guards_into(t, x, u, p, g)``. An event fires when guard ``k`` crosses
+    #: zero in its direction (:attr:`guard_directions`); :meth:`reset` then gives the state.
+    guards: Kernel = staticmethod(_no_guards)
+    guards_into: InPlaceKernel | None = None
+
+    def reset(self, t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray,
+              k: int) -> np.ndarray:
+        """The block's new state after its guard ``k`` fired at ``t`` (plain Python, called
+        only at events). Default: the state unchanged."""
+        return np.array(x, dtype=float)
+
+    def update_function(self) -> Kernel | None:
+        """The returning update kernel of a discrete block (``None`` for other blocks)."""
+        into = self.update_function_into()
+        if into is not None:
+            return _returning(into, self.n_states)
+        return self.update
+
+    def update_function_into(self) -> InPlaceKernel | None:
+        """The in-place update kernel, or ``None`` (see :meth:`output_function_into`)."""
+        return self.update_into
+
+    def guard_function(self) -> Kernel:
+        """The returning guard kernel (a wrapper over :attr:`guards_into` if given)."""
+        if self.guards_into is not None:
+            return _returning(self.guards_into, self.n_guards)
+        return self.guards
+
+    def check_hybrid(self, label: str) -> None:
+        """Refuse inconsistent rate or guard declarations (called when a diagram is built);
+        the message names the block ``label``."""
+        st = self.sample_time
+        if not isinstance(st, SampleTime):
+            raise DiagramError(f"block '{label}': sample_time must be a SampleTime, got "
+                               f"{st!r}")
+        if st.is_discrete and self.update_function() is None and self.n_states:
+            raise DiagramError(f"block '{label}' ({self.type_name}) is discrete with "
+                               f"{self.n_states} states but has no update kernel "
+                               "(update or update_into)")
+        n = int(self.n_guards)
+        if n < 0:
+            raise DiagramError(f"block '{label}': n_guards must be >= 0, got {n}")
+        for attr in ("guard_directions", "guard_names", "terminal"):
+            v = tuple(getattr(self, attr))
+            if v and len(v) != n:
+                raise DiagramError(f"block '{label}' ({self.type_name}): {attr} has {len(v)} "
+                                   f"entries for {n} guards")
+        if any(d not in (-1, 0, 1) for d in self.guard_directions):
+            raise DiagramError(f"block '{label}': guard_directions must be +1, -1 or 0, got "
+                               f"{tuple(self.guard_directions)}")
+        if n and self.guards is _no_guards and self.guards_into is None:
+            raise DiagramError(f"block '{label}' ({self.type_name}) declares {n} guards but "
+                               "no guards kernel")
+
+    def guard_label(self, k: int) -> str:
+        """The name of guard ``k`` (``guard_names[k]``, else ``g{k}``)."""
+        names = tuple(self.guard_names)
+        return names[k] if k < len(names) else f"g{k}"
+
+    def is_terminal(self, k: int) -> bool:
+        """Whether guard ``k`` ends the run when it fires."""
+        term = tuple(self.terminal)
+        return bool(term[k]) if k < len(term) else False
 
     def output_function(self) -> Kernel:
         """The function the engine calls for this block's outputs (default ``outputs``).
