@@ -64,8 +64,9 @@ def test_builtin_types():
 
 
 def test_unknown_type_suggests():
+    # the nearest name first (LimitedIntegrator and DiscreteIntegrator follow it)
     with pytest.raises(DiagramError, match=r"unknown block type 'Integrater' \(did you mean "
-                                           r"'Integrator'\?\)"):
+                                           r"'Integrator'( or '\w+')*\?\)"):
         get_block_type("Integrater")
 
 
