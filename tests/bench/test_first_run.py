@@ -23,3 +23,26 @@ def test_the_script_runs_the_main_job_phases_in_order():
     order = [first_run.SCRIPT.index(f'"{k}"') for k in ("import", "load", "build", "compile",
                                                         "simulate", "write")]
     assert order == sorted(order)
+
+
+def test_campaign_part_renders_and_digests():
+    import numpy as np
+
+    from bench.parts import campaign_time
+
+    class Data:
+        case = np.arange(3)
+        status = np.zeros(3, dtype=np.int8)
+        metrics = np.ones((3, 2))
+        criteria = np.ones((3, 1), dtype=np.int8)
+        traces = {"eV": np.zeros((3, 4))}
+
+    d1 = campaign_time.results_digest(Data())
+    Data.metrics = np.ones((3, 2)) * 2
+    assert campaign_time.results_digest(Data()) != d1
+    d = {"campaign": "diagrams/c.toml", "workers": 2, "cases": 3, "wall_s": 60.0,
+         "runs_per_s": 0.05, "load_before": [0.1] * 3, "load_after": [0.2] * 3, "digest": d1,
+         "same_as_previous": True, "previous_finished": "then",
+         "recomputed": {"cases": 2, "bit_identical": True}, "sweep_lines": []}
+    text = "\n".join(campaign_time.render(d))
+    assert "target <= 120 s: yes" in text and "identical" in text
