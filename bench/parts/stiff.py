@@ -83,33 +83,35 @@ def fused(mu: float = MU):
     return rhs, jac
 
 
-def _solve_ivp(rhs, jac, t_end: float) -> tuple[float, Any]:
+def _solve_ivp(rhs, jac, t_end: float) -> tuple[float, float, Any]:
     from scipy.integrate import solve_ivp
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     ref = solve_ivp(rhs, (0.0, t_end), np.array(X0), method="Radau", rtol=RTOL, atol=ATOL,
                     jac=jac)
-    return time.perf_counter() - t0, ref
+    return time.perf_counter() - t0, time.process_time() - c0, ref
 
 
-def _blocksim(model: bs.CompiledModel, t_end: float, with_jac: bool) -> tuple[float, Any]:
+def _blocksim(model: bs.CompiledModel, t_end: float, with_jac: bool
+              ) -> tuple[float, float, Any]:
     import blocksim.run.simulate as sim
 
     saved = sim.solver_jacobian
     if not with_jac:  # the same run with the Jacobian withheld: scipy's own differences
         sim.solver_jacobian = lambda plan, P, method: {}
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = bs.simulate(model, t_end, solver="Radau", rtol=RTOL, atol=ATOL, fast=True,
                         log_dt=t_end / 100)
-        return time.perf_counter() - t0, r
+        return time.perf_counter() - t0, time.process_time() - c0, r
     finally:
         sim.solver_jacobian = saved
 
 
 def part_stiff(t_end: float = T_END, rounds: int = 3) -> dict[str, Any]:
     """``rounds`` interleaved runs of each entry (after compiling and warming up): the
-    median wall times, the ratio per round and the agreement of the end states."""
+    median wall and CPU times (the machine is shared: the process's CPU time varies less),
+    the ratios per round and the agreement of the end states."""
     out: dict[str, Any] = {"mu": MU, "t_end": t_end, "rtol": RTOL, "atol": ATOL,
                            "rounds": rounds, "load_before": machine_load()}
     rhs, jac = fused()
@@ -117,31 +119,41 @@ def part_stiff(t_end: float = T_END, rounds: int = 3) -> dict[str, Any]:
     jac(0.0, np.array(X0))
     model = vdp_diagram().build()
     bs.simulate(model, 1.0, solver="Radau", rtol=RTOL, atol=ATOL, fast=True)  # compile
-    walls: dict[str, list[float]] = {"solve_ivp_fused_jac": [], "blocksim_compiled_jac": [],
-                                     "blocksim_compiled_no_jac": []}
+    names = ("solve_ivp_fused_jac", "blocksim_compiled_jac", "blocksim_compiled_no_jac")
+    walls: dict[str, list[float]] = {k: [] for k in names}
+    cpus: dict[str, list[float]] = {k: [] for k in names}
     last: dict[str, Any] = {}
     for k in range(rounds):
-        w, last["solve_ivp_fused_jac"] = _solve_ivp(rhs, jac, t_end)
-        walls["solve_ivp_fused_jac"].append(w)
-        w, last["blocksim_compiled_jac"] = _blocksim(model, t_end, True)
-        walls["blocksim_compiled_jac"].append(w)
-        w, last["blocksim_compiled_no_jac"] = _blocksim(model, t_end, False)
-        walls["blocksim_compiled_no_jac"].append(w)
-        log(f"stiff round {k + 1}: " + ", ".join(f"{n} {v[-1]:.2f} s"
-                                                  for n, v in walls.items()))
+        for name in names:
+            if name == "solve_ivp_fused_jac":
+                w, c, last[name] = _solve_ivp(rhs, jac, t_end)
+            else:
+                w, c, last[name] = _blocksim(model, t_end, name == "blocksim_compiled_jac")
+            walls[name].append(w)
+            cpus[name].append(c)
+        log(f"stiff round {k + 1}: " + ", ".join(f"{n} {walls[n][-1]:.2f} s wall, "
+                                                  f"{cpus[n][-1]:.2f} s CPU" for n in names))
     ref = last["solve_ivp_fused_jac"]
     out["solve_ivp_fused_jac"] = {"wall_s": statistics.median(walls["solve_ivp_fused_jac"]),
-                                  "runs": walls["solve_ivp_fused_jac"], "nfev": int(ref.nfev),
+                                  "runs": walls["solve_ivp_fused_jac"],
+                                  "cpu_s": statistics.median(cpus["solve_ivp_fused_jac"]),
+                                  "cpu_runs": cpus["solve_ivp_fused_jac"], "nfev": int(ref.nfev),
                                   "njev": int(ref.njev), "x_end": ref.y[:, -1].tolist()}
     for key in ("blocksim_compiled_jac", "blocksim_compiled_no_jac"):
         r = last[key]
         out[key] = {"wall_s": statistics.median(walls[key]), "runs": walls[key],
+                    "cpu_s": statistics.median(cpus[key]), "cpu_runs": cpus[key],
                     "n_rhs": int(r.meta["n_rhs"]), "x_end": r.X[-1].tolist(),
                     "end_error": float(np.max(np.abs(r.X[-1] - ref.y[:, -1])))}
     out["ratio_per_round"] = [a / b for a, b in zip(walls["blocksim_compiled_jac"],
                                                     walls["solve_ivp_fused_jac"], strict=True)]
     out["ratio_compiled_jac_over_solve_ivp"] = (out["blocksim_compiled_jac"]["wall_s"]
                                                 / out["solve_ivp_fused_jac"]["wall_s"])
+    out["cpu_ratio_per_round"] = [a / b for a, b in zip(cpus["blocksim_compiled_jac"],
+                                                        cpus["solve_ivp_fused_jac"],
+                                                        strict=True)]
+    out["cpu_ratio_compiled_jac_over_solve_ivp"] = (out["blocksim_compiled_jac"]["cpu_s"]
+                                                    / out["solve_ivp_fused_jac"]["cpu_s"])
     out["load_after"] = machine_load()
     return out
 
@@ -164,8 +176,12 @@ def render(d: dict[str, Any]) -> list[str]:
                     + ", ".join(f"{v:.2f}" for v in e["runs"])
                     + f" | {e['n_rhs']} | {e['end_error']:.2g} |")
     rows += ["", "Ratio blocksim (diagram Jacobian) / solve_ivp: "
-             f"{d['ratio_compiled_jac_over_solve_ivp']:.3f} (median), per round "
+             f"{d['ratio_compiled_jac_over_solve_ivp']:.3f} (median wall), per round "
              + ", ".join(f"{v:.3f}" for v in d["ratio_per_round"]) + "."]
+    if "cpu_ratio_compiled_jac_over_solve_ivp" in d:
+        rows[-1] += (f" Process CPU time: {d['cpu_ratio_compiled_jac_over_solve_ivp']:.3f} "
+                     "(median), per round "
+                     + ", ".join(f"{v:.3f}" for v in d["cpu_ratio_per_round"]) + ".")
     return rows
 
 
