@@ -90,6 +90,25 @@ def _ceil(x: float) -> float:
     return float(math.ceil(x))
 
 
+def power(a: float, b: float) -> float:
+    """``a ** b`` of an expression, with IEEE results instead of Python's exceptions: NaN
+    for a negative base and a non-integer exponent (Python gives a complex number), an
+    infinity where the result overflows and for 0 to a negative power. The plain and the
+    compiled path run this same function, so both give the same value.
+    """
+    if a == 0.0:
+        if b < 0.0:
+            odd = math.isfinite(b) and b % 2.0 == 1.0
+            return -math.inf if (math.copysign(1.0, a) < 0.0 and odd) else math.inf
+        return a ** b
+    if -math.inf < a < 0.0 and math.isfinite(b) and b % 1.0 != 0.0:
+        return math.nan
+    if a == a and b == b and b * math.log(abs(a)) > 709.78:
+        odd = math.isfinite(b) and b % 2.0 == 1.0
+        return -math.inf if (a < 0.0 and odd) else math.inf
+    return a ** b
+
+
 def element_at(s: Any, a: int, n: int, i: float) -> float:
     """``s[a + k]`` for a computed index ``i`` into a vector of ``n`` elements at ``a``.
 
@@ -309,6 +328,8 @@ def translate(expr: str, names: Mapping[str, str], where: str = "",
                 raise bad(node, f"the function name '{node.id}' used as a value")
             raise ExpressionError(f"{prefix}expression {expr!r}: unknown name {node.id!r}"
                                   + suggest(node.id, [*names, *CONSTANTS]))
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+            return f"_f_pow({go(node.left)}, {go(node.right)})"  # IEEE results: power()
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
             return f"({go(node.left)} {_BINOPS[type(node.op)]} {go(node.right)})"
         if isinstance(node, ast.UnaryOp) and type(node.op) in _UNARY:
@@ -356,6 +377,7 @@ def compile_function(args: Sequence[str], body: str, name: str = "expr", *,
     table = SCALAR_FUNCTIONS if scalar else FUNCTIONS
     env = {f"_f_{k}": v for k, v in table.items()}
     env["_f_at"] = element_at
+    env["_f_pow"] = power if scalar else np.power
     env["__builtins__"] = {}
     env["inf"] = math.inf  # repr(math.inf) is the bare name 'inf' in the translated source
     src = f"def {name}({', '.join(args)}):\n    return {body}\n"
