@@ -43,9 +43,10 @@ _EST_OF = {"v2": "zhat_v2", "h2": "zhat_h2"}
 
 #: Figure width and height per row of axes [in], and resolution of the PNGs [dpi].
 WIDTH_IN, ROW_IN, DPI = 7.5, 2.6, 110
-#: Time bins of :func:`decimate`: two per pixel column of the whole figure, so that a bin is
-#: narrower than a pixel of the (narrower) axes.
-BINS = 2 * round(WIDTH_IN * DPI)
+#: Time bins of :func:`decimate`: one per pixel column of the whole figure, so that a bin is
+#: narrower than a pixel of the (narrower) axes (two per column drew the same pixels but for
+#: antialiasing shades, at a fifth more drawing time).
+BINS = round(WIDTH_IN * DPI)
 
 
 def decimate(t: np.ndarray, y: np.ndarray, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
