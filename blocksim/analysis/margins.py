@@ -134,6 +134,12 @@ def structured_norm(M: np.ndarray) -> float:
         d = np.exp(np.concatenate([[0.0], z]))
         return float(np.linalg.norm(d[:, None] * M / d[None, :], 2))
 
+    if k == 2:  # one scaling: sigma_max(D M D^-1) is convex in log d
+        from scipy.optimize import minimize_scalar
+
+        r = minimize_scalar(lambda z: smax(np.array([z])), bracket=(-1.0, 1.0),
+                            method="brent", options={"xtol": 1e-10})
+        return float(min(r.fun, smax(np.zeros(1))))
     best = minimize(smax, np.zeros(k - 1), method="Nelder-Mead",
                     options={"xatol": 1e-10, "fatol": 1e-13, "maxiter": 4000})
     return float(min(best.fun, smax(np.zeros(k - 1))))

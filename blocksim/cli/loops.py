@@ -10,6 +10,9 @@ import numpy as np
 
 from blocksim.cli.common import UsageError, split_names
 
+#: A SISO loop with more connected states is not printed as a transfer function.
+MAX_POLYNOMIAL = 8
+
 
 def _suffix(path: str, flag: str) -> Path:
     p = Path(path)
@@ -49,7 +52,12 @@ def print_loops(args: argparse.Namespace, name: str, model: Any, loops: list[str
     """Print each loop at ``loops`` (broken one at a time, the ``--open`` ones also open),
     its margins with ``--margins``, and draw ``--bode`` / ``--nyquist``."""
     from blocksim.analysis.loops import loop_transfer
-    from blocksim.analysis.margins import bode_figure, loop_margins, nyquist_figure
+    from blocksim.analysis.margins import (
+        bode_figure,
+        connected_part,
+        loop_margins,
+        nyquist_figure,
+    )
 
     opens = split_names(getattr(args, "open", None) or [])
     bode = _suffix(args.bode, "--bode") if getattr(args, "bode", None) else None
@@ -62,11 +70,16 @@ def print_loops(args: argparse.Namespace, name: str, model: Any, loops: list[str
         print(f"{name}: loop broken at {point} ({L.ninputs} x {L.noutputs}, {L.nstates} "
               f"states{opened}), at {where}; convention: the loop is u = -L u")
         if L.ninputs == 1:
-            print(f"  L(s) = {transfer_text(L)}")
+            n = connected_part(L).nstates
+            print(f"  L(s) = {transfer_text(L)}" if n <= MAX_POLYNOMIAL else
+                  f"  L(s): {n} connected states (a polynomial form above {MAX_POLYNOMIAL} "
+                  "states says little; see the margins and the Bode plot)")
         src = L.jacobian_sources
-        if src["finite_differences"]:
+        fd = src["finite_differences"]
+        if fd:
+            more = f" and {len(fd) - 8} more" if len(fd) > 8 else ""
             print(f"  Jacobians: exact for {len(src['exact'])} blocks, central differences "
-                  f"for {', '.join(src['finite_differences'])}")
+                  f"for {len(fd)}: {', '.join(fd[:8])}{more}")
         if getattr(args, "margins", False):
             for line in loop_margins(L, point).lines()[1:]:
                 print(line)
