@@ -16,18 +16,20 @@ from blocksim.run.batch import simulate_batch
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "diagrams" / "examples"
-HYBRID = ["sampled_p", "two_rate", "bouncing_ball", "thermostat"]
+HYBRID = ["sampled_p", "two_rate", "bouncing_ball", "thermostat", "sampled_subsystem"]
 RTOL = 1e-12
 
 
-def test_every_example_runs_with_blocksim_run(tmp_path, capsys):
-    files = sorted(EXAMPLES.glob("*.toml"))
-    assert {f.stem for f in files} >= set(HYBRID)
-    for f in files:
-        code = cli.main(["run", str(f), "--out", str(tmp_path / f.stem), "--no-fast"])
-        out = capsys.readouterr()
-        assert code == 0, (f.name, out.out, out.err)
-        assert (tmp_path / f.stem / "signals.csv").is_file()
+def test_the_hybrid_examples_are_there():
+    assert {f.stem for f in EXAMPLES.glob("*.toml")} >= set(HYBRID)
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_example_runs_with_blocksim_run(path, tmp_path, capsys):
+    code = cli.main(["run", str(path), "--out", str(tmp_path / path.stem), "--no-fast"])
+    out = capsys.readouterr()
+    assert code == 0, (path.name, out.out, out.err)
+    assert (tmp_path / path.stem / "signals.csv").is_file()
 
 
 def test_bouncing_ball_run_writes_its_impacts_to_events_csv(tmp_path, capsys):
@@ -59,6 +61,27 @@ def test_thermostat_switches_at_the_exponential_times():
     T = res["room.y"]
     after = T[res.t > times[0]]  # once warm, the room stays within the hysteresis band
     assert after.min() > 19.0 - 1e-6 and after.max() < 21.0 + 1e-6
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["plain", "compiled"])
+def test_sampled_subsystem_is_the_discrete_pi_it_implements(fast):
+    # At each hit t_k = k T: u_k = Kp e_k + Ki I_k (outputs first), I_k+1 = I_k + T e_k (one
+    # RK4 step of I' = e with e held: exact), and the plant 1/(s + 1) under the held u_k:
+    # y_k+1 = a y_k + (1 - a) u_k, a = exp(-T).
+    res = DiagramFile.read(EXAMPLES / "sampled_subsystem.toml").simulate(fast=fast)
+    T, Kp, Ki = 0.01, 2.0, 1.0
+    a = math.exp(-T)
+    n = 1000
+    y, u, integral = np.zeros(n + 1), np.zeros(n + 1), 0.0
+    for k in range(n + 1):
+        e = (1.0 if k >= 50 else 0.0) - y[k]  # the reference steps at 0.5 s = hit 50
+        u[k] = Kp * e + Ki * integral
+        integral += T * e
+        if k < n:
+            y[k + 1] = a * y[k] + (1 - a) * u[k]
+    np.testing.assert_allclose(res.t, T * np.arange(n + 1), rtol=0, atol=1e-12)
+    assert np.max(np.abs(res["plant.y"] - y)) < 1e-9
+    assert np.max(np.abs(res["ctrl.u"] - u)) < 1e-9
 
 
 def assert_same(fast: bs.SimulationResult, plain: bs.SimulationResult) -> None:
