@@ -153,3 +153,20 @@ def test_declared_jacobian_of_the_wrong_shape_is_named():
         d.connect(w)
     with pytest.raises(bs.DiagramError, match=r"block 'acc': jacobian\(\)\['dy_du'\] has shape"):
         bs.linearize(d, outputs=["acc.a"], inputs=["x1.u"])
+
+
+def test_simulate_hands_radau_the_diagram_jacobian(monkeypatch):
+    calls = []
+    original = VdpAccel.jacobian
+
+    def counted(self, t, x, u, p):
+        calls.append(t)
+        return original(self, t, x, u, p)
+
+    monkeypatch.setattr(VdpAccel, "jacobian", counted)
+    model = vdp_diagram(50.0).build()
+    bs.simulate(model, 5.0, solver="Radau", rtol=1e-8, atol=1e-10, log_dt=1.0)
+    assert len(calls) >= 2  # the checked first call and the fast ones after it
+    calls.clear()
+    bs.simulate(model, 5.0, solver="RK45", rtol=1e-8, atol=1e-10, log_dt=1.0)
+    assert calls == []  # an explicit solver gets none
