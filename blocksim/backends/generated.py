@@ -82,7 +82,7 @@ class GeneratedCode:
         env["Y"] = Y
         exec(self.code, env)  # our own generated source: names, integers, kernels' code
         outputs, rhs, rhs_new = (env[f] for f in self.functions)
-        return BoundFunctions(outputs, rhs, rhs_new, Y, self)
+        return BoundFunctions(outputs, rhs, rhs_new, Y, self, env.get("hit"), env.get("guards"))
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,8 @@ class BoundFunctions:
         rhs: ``rhs(t, X) -> new array`` (what scipy's solvers want).
         Y: the output buffer ``outputs`` fills.
         code: the :class:`GeneratedCode` bound.
+        hit: ``hit(t, X, due)`` for a plan with sample rates (:mod:`blocksim.plan.hybrid`),
+            else ``None``; ``guards``: ``guards(t, X, G) -> G`` for a plan with guards.
     """
 
     outputs: Callable[[float, np.ndarray], np.ndarray]
@@ -102,6 +104,8 @@ class BoundFunctions:
     rhs: Callable[[float, np.ndarray], np.ndarray]
     Y: np.ndarray
     code: GeneratedCode
+    hit: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None
+    guards: Callable[[float, np.ndarray, np.ndarray], np.ndarray] | None = None
 
 
 __all__ = ["EMPTY", "BoundFunctions", "Buffer", "GeneratedCode", "LayoutError", "ParamRef",

@@ -198,7 +198,7 @@ def generate_inlined(plan: ExecutionPlan, name: str, P: np.ndarray) -> Generated
                     # float(): a new dX array built from literals must be a float one
                     d_vals.append(v.src if isinstance(v, R) else literal(float(v.v), namer))
                 continue
-            expr = ordinary_call(step, arg_src, f"g{step.leaf}", f"D{step.leaf}")
+            expr = ordinary_call(step, arg_src, f"g{step.index}", f"D{step.index}")
             unpack(step, first, n, expr, "d")
             d_vals += [f"d{first + j}" for j in range(n)]
         d_out.extend(d_vals)

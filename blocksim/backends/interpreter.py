@@ -186,11 +186,101 @@ def locate_fault(plan: ExecutionPlan, t: float, X: np.ndarray,
             if np.ndim(d) == 0:
                 raise TypeError("derivatives() returned a bare scalar; return a tuple such "
                                 "as (value,) or an array")
-            np.asarray(d, dtype=float).reshape(step.block.n_states)
+            np.asarray(d, dtype=float).reshape(step.n_values)
         except Exception as exc:
             return step.label, "derivatives", exc
     return None
 
 
-__all__ = ["diagnose", "evaluate", "fault_port", "locate_fault", "raises_for_non_finite",
-           "step_port"]
+def hit(plan: ExecutionPlan, t: float, X: np.ndarray, P: np.ndarray, due: np.ndarray, *,
+        check: bool = False) -> np.ndarray:
+    """One sample hit at ``t`` on ``X`` in place (the semantics of
+    :mod:`blocksim.plan.hybrid`; ``due`` as in :mod:`blocksim.run.hits`); returns ``Y``.
+
+    With ``check=True`` the first non-finite or raising evaluation raises
+    ``FloatingPointError(block, port or "update", detail)``.
+    """
+    lay = plan.layout
+    Y = np.zeros(lay.n_outputs)
+
+    def run(step: Step, what: str) -> np.ndarray:
+        try:
+            v = np.asarray(step.full_kernel(t, X[step.x], Y[step.u], P[step.p]),
+                           dtype=float).reshape(-1)
+        except Exception as exc:
+            if not check:
+                raise
+            raise FloatingPointError(step.label, what, f"{type(exc).__name__}: {exc}") from exc
+        if check and not np.all(np.isfinite(v)):
+            raise FloatingPointError(step.label, what, "")
+        return v
+
+    for h in plan.hit_steps:
+        live = h.rate < 0 or due[h.rate] != 0
+        step = h.step if live else h.held
+        y = run(step, step_port(step))
+        base = lay.leaf_out[step.leaf].start
+        for st in step.stores:
+            a = st.dst - base
+            Y[st.dst:st.dst + st.size] = y[a:a + st.size]
+        if live:
+            for la in h.latch:
+                X[la.dst:la.dst + la.size] = Y[la.src:la.src + la.size]
+    new = [(up, run(up, "update")) for up in plan.update_steps if due[up.rate] == 1]
+    for grp in plan.groups:
+        if due[grp.rate] == 1:
+            new += group_step(plan, grp, t, X, Y, P)
+    for up, xn in new:
+        X[up.x] = xn
+    return Y
+
+
+def group_step(plan: ExecutionPlan, grp: object, t: float, X: np.ndarray, Y: np.ndarray,
+               P: np.ndarray) -> list[tuple[Step, np.ndarray]]:
+    """One step of a sampled group (:class:`~blocksim.plan.hybrid.SampledGroup`) from
+    ``(t, X)``: its outputs re-evaluated at every stage, the other signals of ``Y`` held.
+    Returns ``(derivative step, new state)`` pairs."""
+    lay = plan.layout
+    T = grp.period  # type: ignore[attr-defined]
+    Ys = Y.copy()
+
+    def f(tt: float, xs: np.ndarray) -> np.ndarray:
+        d = np.zeros(X.size)
+        for st in grp.output_steps:  # type: ignore[attr-defined]
+            y = np.asarray(st.full_kernel(tt, xs[st.x], Ys[st.u], P[st.p]),
+                           dtype=float).reshape(-1)
+            base = lay.leaf_out[st.leaf].start
+            for sto in st.stores:
+                a = sto.dst - base
+                Ys[sto.dst:sto.dst + sto.size] = y[a:a + sto.size]
+        for st in grp.derivative_steps:  # type: ignore[attr-defined]
+            d[st.x] = np.asarray(st.full_kernel(tt, xs[st.x], Ys[st.u], P[st.p]),
+                                 dtype=float).reshape(-1)
+        return d
+
+    x0 = X.copy()
+    k1 = f(t, x0)
+    if grp.method == "euler":  # type: ignore[attr-defined]
+        xn = x0 + T * k1
+    else:
+        k2 = f(t + 0.5 * T, x0 + 0.5 * T * k1)
+        k3 = f(t + 0.5 * T, x0 + 0.5 * T * k2)
+        k4 = f(t + T, x0 + T * k3)
+        xn = x0 + (T / 6.0) * ((k1 + k4) + (k2 + k3) * 2.0)
+    return [(st, xn[st.x]) for st in grp.derivative_steps]  # type: ignore[attr-defined]
+
+
+def diagnose_hit(plan: ExecutionPlan, t: float, X: np.ndarray, P: np.ndarray,
+                 due: np.ndarray) -> tuple[str, str, str] | None:
+    """Where a sample hit at ``t`` from state ``X`` (not changed) first produces a
+    non-finite value: (block, port or ``"update"``, detail), or ``None``."""
+    try:
+        hit(plan, t, np.array(X, dtype=float), P, due, check=True)
+    except FloatingPointError as err:
+        blk, port, detail = err.args
+        return blk, port, detail
+    return None
+
+
+__all__ = ["diagnose", "diagnose_hit", "evaluate", "fault_port", "hit", "locate_fault",
+           "raises_for_non_finite", "step_port"]

@@ -248,7 +248,8 @@ class Block:
         if not isinstance(st, SampleTime):
             raise DiagramError(f"block '{label}': sample_time must be a SampleTime, got "
                                f"{st!r}")
-        if st.is_discrete and self.update_function() is None and self.n_states:
+        if st.is_discrete and self.update_function() is None and self.n_states \
+                and not self.has_derivatives():
             raise DiagramError(f"block '{label}' ({self.type_name}) is discrete with "
                                f"{self.n_states} states but has no update kernel "
                                "(update or update_into)")
@@ -266,6 +267,13 @@ class Block:
         if n and self.guards is _no_guards and self.guards_into is None:
             raise DiagramError(f"block '{label}' ({self.type_name}) declares {n} guards but "
                                "no guards kernel")
+
+    def has_derivatives(self) -> bool:
+        """Whether the block declares a derivative kernel (a continuous block; given a
+        discrete ``sample_time`` it runs as a sampled continuous block)."""
+        return (self.derivative_function_into() is not None
+                or getattr(self.derivatives, "__func__", self.derivatives)
+                is not _no_derivatives)
 
     def guard_label(self, k: int) -> str:
         """The name of guard ``k`` (``guard_names[k]``, else ``g{k}``)."""

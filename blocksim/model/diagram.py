@@ -13,10 +13,12 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from blocksim.errors import DiagramError, suggest
 from blocksim.model.block import Block
 from blocksim.model.ports import Port, shape_str, shapes_compatible, units_compatible
+from blocksim.model.sample import CONTINUOUS, SampleTime, check_method, parse_sample_time
 from blocksim.model.selection import parse_selection
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -111,6 +113,19 @@ class Diagram:
     source: str = ""
     #: Free-form metadata (solver settings, layout, logging) carried by diagram files.
     meta: dict = field(default_factory=dict)
+    #: A subsystem run at a sample time (a digital implementation: its inputs sampled, its
+    #: continuous states advanced once per period by ``sample_method``, its outputs held);
+    #: see :meth:`run_at`. Continuous (the default): an ordinary subsystem.
+    sample_time: SampleTime = CONTINUOUS
+    sample_method: str = "rk4"
+
+    def run_at(self, sample_time: SampleTime | Any, method: str = "rk4") -> Diagram:
+        """Run this (sub)diagram at ``sample_time`` (a :class:`SampleTime`, a period, or
+        ``[period, offset]``) with the fixed-step ``method`` (``"rk4"`` or ``"euler"``);
+        returns the diagram."""
+        self.sample_time = parse_sample_time(sample_time, self.where())
+        self.sample_method = check_method(method, self.where())
+        return self
 
     # -- building ----------------------------------------------------------------------------
     def add(self, name: str, block: Block | Diagram) -> Block | Diagram:

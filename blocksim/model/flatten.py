@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from blocksim.errors import DiagramError
 from blocksim.model.block import Block
 from blocksim.model.ports import Port
+from blocksim.model.sample import CONTINUOUS, SampleTime, check_method
 
 if TYPE_CHECKING:
     from blocksim.model.diagram import Diagram, Endpoint
@@ -42,10 +43,18 @@ class Inport(Block):
 
 @dataclass
 class Leaf:
-    """A leaf block with its qualified name (``sub.block``)."""
+    """A leaf block with its qualified name (``sub.block``).
+
+    ``rate`` is the rate the leaf runs at: its block's own, or that of the sampled
+    subsystem it is in; ``method`` is ``"rk4"``/``"euler"`` for a continuous leaf run at a
+    sample time (its states advance once per period), else ``""``; ``group`` names that
+    subsystem (or the block itself)."""
 
     name: str
     block: Block
+    rate: SampleTime = CONTINUOUS
+    method: str = ""
+    group: str = ""
 
 
 @dataclass
@@ -129,8 +138,33 @@ def _drive(driven: dict, tgt: Tgt, src: Src, label: str, leaves: list[Leaf]) -> 
     driven[tgt] = (src, label)
 
 
+def _leaf(qname: str, block: Block, sampled: tuple[SampleTime, str, str] | None) -> Leaf:
+    """The leaf of ``block``; ``sampled``: the enclosing sampled subsystem's (rate, method,
+    name), if any."""
+    own = block.sample_time
+    if own.is_discrete and block.n_states and block.update_function() is None:
+        # a continuous block given a sample time: a sampled group of its own
+        method = check_method(getattr(block, "sample_method", "rk4"), f"block '{qname}'")
+        return Leaf(qname, block, own, method, qname)
+    if sampled is None:
+        return Leaf(qname, block, own)
+    rate, method, group = sampled
+    if own.is_discrete:
+        ratio = own.period / rate.period
+        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            raise DiagramError(
+                f"block '{qname}' runs at period {own.period:g} s inside the subsystem "
+                f"'{group}' run at period {rate.period:g} s: a discrete block inside a sampled "
+                "subsystem must run at a multiple of its period")
+        return Leaf(qname, block, own)
+    if own.kind == "constant":
+        return Leaf(qname, block, own)
+    return Leaf(qname, block, rate, method if block.n_states else "", group)
+
+
 def _flatten(d: Diagram, prefix: str, leaves: list[Leaf], driven: dict, hints: dict,
-             stack: list[int], sub_outputs: dict | None = None):
+             stack: list[int], sub_outputs: dict | None = None,
+             sampled: tuple[SampleTime, str, str] | None = None):
     if id(d) in stack:
         raise DiagramError(f"{d.where()}: diagram contains itself")
     stack.append(id(d))
@@ -139,7 +173,15 @@ def _flatten(d: Diagram, prefix: str, leaves: list[Leaf], driven: dict, hints: d
     for cname, child in d.blocks.items():
         qname = prefix + cname
         if not isinstance(child, Block):  # a subsystem (Diagram.add admits only these two)
-            o, i = _flatten(child, qname + ".", leaves, driven, hints, stack, sub_outputs)
+            inner = sampled
+            if child.sample_time.is_discrete:
+                if sampled is not None:
+                    raise DiagramError(f"subsystem '{qname}' has a sample time inside the "
+                                       f"sampled subsystem '{sampled[2]}': give the rate to "
+                                       "one of them")
+                inner = (child.sample_time, child.sample_method, qname)
+            o, i = _flatten(child, qname + ".", leaves, driven, hints, stack, sub_outputs,
+                            inner)
             if sub_outputs is not None:
                 # Subsystem outputs are signals too ("ctrl.u"), for logging and linearising.
                 for oname, srcs in o.items():
@@ -152,7 +194,7 @@ def _flatten(d: Diagram, prefix: str, leaves: list[Leaf], driven: dict, hints: d
                         hints.setdefault(t, f" (through input '{iname}' of subsystem '{qname}')")
         else:
             li = len(leaves)
-            leaves.append(Leaf(qname, child))
+            leaves.append(_leaf(qname, child, sampled))
             src_of[cname] = {p: [(li, p, e) for e in range(port.size)]
                              for p, port in child.output_ports.items()}
             tgt_of[cname] = {p: [[(li, p, e)] for e in range(port.size)]

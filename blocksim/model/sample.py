@@ -101,4 +101,18 @@ def parse_sample_time(value: Any, where: str) -> SampleTime:
         raise DiagramError(f"{where}: {err}") from None
 
 
-__all__ = ["CONSTANT", "CONTINUOUS", "KINDS", "SampleTime", "discrete", "parse_sample_time"]
+#: The fixed-step methods of a continuous subsystem or block run at a sample time.
+METHODS = ("rk4", "euler")
+
+
+def check_method(method: Any, where: str) -> str:
+    """``method`` if it is one of :data:`METHODS`, else a :class:`DiagramError` naming
+    ``where``."""
+    if method not in METHODS:
+        raise DiagramError(f"{where}: unknown method {method!r} for a sampled subsystem; "
+                           f"choose one of {', '.join(METHODS)}")
+    return str(method)
+
+
+__all__ = ["CONSTANT", "CONTINUOUS", "KINDS", "METHODS", "SampleTime", "check_method",
+           "discrete", "parse_sample_time"]

@@ -52,6 +52,10 @@ class Layout:
         P0, x0: the blocks' declared parameter values and initial state (read-only).
         signals: ``"block.port"`` (and exposed outputs) -> :class:`SignalInfo`.
         state_slices: stateful leaf name -> slice of ``X``; ``state_names``: one per element.
+        n_block_states: the blocks' states (continuous and discrete); ``X`` holds after them
+            the held outputs of the discrete leaves (``leaf_held``: per leaf its slice of
+            ``X`` or ``None``; ``held_mask``, ``discrete_mask``: which elements of ``X`` are
+            held outputs, which states of discrete or sampled leaves).
         param_slices: ``"block.param"`` -> (slice of ``P``, shape).
         inputs: exposed input name -> leaf index of its Inport.
     """
@@ -59,6 +63,12 @@ class Layout:
     def __init__(self, flat: FlatModel):
         self.blocks: tuple[Block, ...] = tuple(leaf.block for leaf in flat.leaves)
         self.leaves: tuple[str, ...] = tuple(leaf.name for leaf in flat.leaves)
+        #: per leaf: the rate it runs at (its block's, or its sampled subsystem's), the
+        #: fixed-step method of a continuous leaf run at a sample time (else ""), and the
+        #: name of that sampled group
+        self.leaf_rate = tuple(leaf.rate for leaf in flat.leaves)
+        self.leaf_method = tuple(leaf.method for leaf in flat.leaves)
+        self.leaf_group = tuple(leaf.group for leaf in flat.leaves)
         self.leaf_index = {n: i for i, n in enumerate(self.leaves)}
         self.out_offset: dict[tuple[int, str], int] = {}
         leaf_out: list[slice] = []
@@ -76,8 +86,20 @@ class Layout:
         for blk in self.blocks:
             leaf_x.append(slice(k, k + blk.n_states))
             k += blk.n_states
-        self.n_states = k
+        self.n_block_states = k
         self.leaf_x = tuple(leaf_x)
+        # Held outputs of the discrete leaves: engine-owned storage after every block's
+        # states (the blocks' own slices stay as they are).
+        leaf_held: list[slice | None] = []
+        for li in range(len(self.blocks)):
+            if self.leaf_rate[li].is_discrete and self.leaf_out[li].stop > self.leaf_out[li].start:
+                n = self.leaf_out[li].stop - self.leaf_out[li].start
+                leaf_held.append(slice(k, k + n))
+                k += n
+            else:
+                leaf_held.append(None)
+        self.leaf_held = tuple(leaf_held)
+        self.n_states = k
         leaf_p: list[slice] = []
         pv = []
         k = 0
@@ -89,8 +111,9 @@ class Layout:
         self.n_params = k
         self.leaf_p = tuple(leaf_p)
         self.P0 = _frozen(np.concatenate(pv) if pv else np.zeros(0))
-        self.x0 = _frozen(np.concatenate([b.x0 for b in self.blocks]) if self.blocks
-                          else np.zeros(0))
+        self.x0 = _frozen(np.concatenate([*(b.x0 for b in self.blocks),
+                                          np.zeros(self.n_states - self.n_block_states)])
+                          if self.blocks else np.zeros(0))
 
         gather: list[np.ndarray] = []
         leaf_in: list[dict[str, slice]] = []
@@ -122,6 +145,20 @@ class Layout:
                              for li, b in enumerate(self.blocks) if b.n_states}
         self.state_names = [f"{self.leaves[li]}.{s}" for li, b in enumerate(self.blocks)
                             for s in b.state_names]
+        for li, held in enumerate(self.leaf_held):
+            if held is not None:
+                blk = self.blocks[li]
+                for p, port in blk.output_ports.items():
+                    names = [p] if port.size == 1 else [f"{p}[{j}]" for j in range(port.size)]
+                    self.state_names += [f"{self.leaves[li]}.{n}(held)" for n in names]
+        #: True for the held-output elements of X (not states of any block)
+        self.held_mask = _frozen(np.arange(self.n_states) >= self.n_block_states)
+        #: True for the discrete blocks' states
+        disc = np.zeros(self.n_states, dtype=bool)
+        for li in range(len(self.blocks)):
+            if self.leaf_rate[li].is_discrete:
+                disc[self.leaf_x[li]] = True
+        self.discrete_mask = _frozen(disc)
         self.param_slices: dict[str, tuple[slice, tuple[int, ...]]] = {}
         for li, blk in enumerate(self.blocks):
             base = self.leaf_p[li].start

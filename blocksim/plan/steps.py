@@ -17,7 +17,7 @@ Two sequences make up a plan:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import networkx as nx
@@ -25,6 +25,21 @@ import numpy as np
 
 from blocksim.model.block import Block
 from blocksim.model.graph import Call
+from blocksim.plan.hybrid import (
+    EMPTY_INDEX,
+    GUARDS,
+    UPDATES,
+    Guard,
+    HitStep,
+    Latch,
+    Rate,
+    SampledGroup,
+    collect_rates,
+    group_names,
+    held_outputs_into,
+    rate_of,
+    zero_derivatives_into,
+)
 from blocksim.plan.layout import Layout
 
 OUTPUTS = "outputs"
@@ -68,6 +83,8 @@ class Step:
         full_kernel: the block's returning kernel for all its outputs (or its derivatives):
             what the interpreter calls, taking ``ports`` from its result.
         index: the step's position in its sequence.
+        rate: for a step of a discrete leaf, the index of its rate in ``plan.rates``; -1
+            otherwise.
     """
 
     kind: str
@@ -89,6 +106,7 @@ class Step:
     in_rhs: bool
     full_kernel: Callable[..., Any]
     index: int
+    rate: int = -1
 
     @property
     def n_full(self) -> int:
@@ -126,8 +144,15 @@ def output_kernel(block: Block, ports: tuple[str, ...]) -> tuple[Callable[..., A
 
 
 def needed_for_derivatives(layout: Layout, calls: list[Call], graph: nx.DiGraph) -> set[int]:
-    """Indices of the calls whose outputs reach some state derivative."""
-    targets = [("in", li, p) for li in layout.stateful for p in layout.blocks[li].input_ports]
+    """Indices of the calls whose outputs reach some state derivative (between hits: a
+    discrete leaf's held outputs read no input, and its states have no derivative)."""
+    disc = {li for li, r in enumerate(layout.leaf_rate) if r.is_discrete}
+    if disc:
+        graph = graph.copy()
+        graph.remove_edges_from([(a, b) for a, b in graph.edges
+                                 if a[0] == "in" and b[0] == "out" and a[1] in disc])
+    targets = [("in", li, p) for li in layout.stateful if li not in disc
+               for p in layout.blocks[li].input_ports]
     needed_ports: set = set()
     for node in targets:
         if node in graph and node not in needed_ports:
@@ -152,15 +177,119 @@ class ExecutionPlan:
     def __init__(self, layout: Layout, calls: list[Call], graph: nx.DiGraph):
         self.layout = layout
         self.calls = tuple(calls)
+        #: the discrete rates (:class:`~blocksim.plan.hybrid.Rate`), sorted by period
+        self.rates: tuple[Rate, ...] = collect_rates(layout.blocks, layout.leaves,
+                                                     layout.leaf_rate)
         needed = needed_for_derivatives(layout, calls, graph)
         out_steps = []
+        hit_steps = []
         for k, call in enumerate(calls):
-            out_steps.append(self._output_step(k, call, k in needed))
+            live = self._output_step(k, call, k in needed)
+            r = rate_of(self.rates, call.leaf)
+            if r < 0:
+                out_steps.append(live)
+                hit_steps.append(HitStep(live, -1, None, ()))
+                continue
+            held = self._held_step(k, live, r)
+            out_steps.append(held)
+            hit_steps.append(HitStep(replace(live, rate=r), r, held, self._latch(live)))
         self.output_steps: tuple[Step, ...] = tuple(out_steps)
-        self.derivative_steps: tuple[Step, ...] = tuple(
-            self._derivative_step(i, li) for i, li in enumerate(layout.stateful))
+        der = [self._derivative_step(i, li) for i, li in enumerate(layout.stateful)]
+        for li, held_x in enumerate(layout.leaf_held):
+            if held_x is not None:
+                der.append(self._zero_step(len(der), li, held_x))
+        self.derivative_steps: tuple[Step, ...] = tuple(der)
         self.rhs_output_steps = tuple(s for s in self.output_steps if s.in_rhs)
         self.pruned_calls = tuple(c for k, c in enumerate(calls) if k not in needed)
+        #: every output evaluation at a hit, in schedule order (live and held variants)
+        self.hit_steps: tuple[HitStep, ...] = tuple(hit_steps)
+        #: one update step per discrete leaf with states (layout order)
+        self.update_steps: tuple[Step, ...] = tuple(
+            self._update_step(i, li, rate_of(self.rates, li)) for i, li in enumerate(
+                [li for li, b in enumerate(layout.blocks)
+                 if layout.leaf_rate[li].is_discrete and b.n_states
+                 and not layout.leaf_method[li]]))
+        #: continuous leaves run at a sample time, by group (:class:`SampledGroup`)
+        self.groups: tuple[SampledGroup, ...] = tuple(
+            self._group(name) for name in group_names(layout))
+        guards = []
+        first = 0
+        for li, b in enumerate(layout.blocks):
+            n = int(b.n_guards)
+            if n:
+                guards.append(self._guard(len(guards), li, first, n))
+                first += n
+        #: the leaves' zero-crossing guards (:class:`~blocksim.plan.hybrid.Guard`)
+        self.guards: tuple[Guard, ...] = tuple(guards)
+        self.n_guards = first
+
+    @property
+    def hybrid(self) -> bool:
+        """Whether the plan has discrete rates (the integrators then call ``hit``)."""
+        return bool(self.rates)
+
+    def _group(self, name: str) -> SampledGroup:
+        lay = self.layout
+        members = [li for li, g in enumerate(lay.leaf_group) if g == name]
+        r = rate_of(self.rates, members[0])
+        method = next(lay.leaf_method[li] for li in members if lay.leaf_method[li])
+        outs = tuple(h.step for h in self.hit_steps if h.step.leaf in members)
+        stateful = [li for li in members if lay.blocks[li].n_states]
+        ders = tuple(self._derivative_step(i, li, real=True) for i, li in enumerate(stateful))
+        return SampledGroup(name, r, method, self.rates[r].period, outs, ders,
+                            tuple(lay.leaf_x[li] for li in stateful))
+
+    def _held_step(self, k: int, live: Step, r: int) -> Step:
+        lay = self.layout
+        li = live.leaf
+        held_x = lay.leaf_held[li]
+        base = lay.leaf_out[li].start
+        n_full = lay.leaf_out[li].stop - base
+        if live.whole:
+            stores = live.stores
+        else:
+            stores = tuple(Store(st.dst, st.dst - base, st.size) for st in live.stores)
+        return Step(OUTPUTS, li, live.label, live.block, live.ports, held_outputs_into, True,
+                    False, n_full, live.whole, stores, held_x, live.p, EMPTY_INDEX, False,
+                    True, live.in_rhs, held_outputs, k, r)
+
+    def _latch(self, live: Step) -> tuple[Latch, ...]:
+        lay = self.layout
+        li = live.leaf
+        base = lay.leaf_out[li].start
+        h0 = lay.leaf_held[li].start
+        return tuple(Latch(h0 + st.dst - base, st.dst, st.size) for st in live.stores)
+
+    def _zero_step(self, i: int, li: int, s: slice) -> Step:
+        lay = self.layout
+        n = s.stop - s.start
+        return Step(DERIVATIVES, li, lay.leaves[li], lay.blocks[li], (), zero_derivatives_into,
+                    True, False, n, True, (Store(s.start, 0, n),), s, lay.leaf_p[li], EMPTY_INDEX,
+                    False, True, True, zero_derivatives, i, rate_of(self.rates, li))
+
+    def _update_step(self, i: int, li: int, r: int) -> Step:
+        lay = self.layout
+        blk = lay.blocks[li]
+        s = lay.leaf_x[li]
+        into = blk.update_function_into()
+        full = blk.update_function()
+        n = s.stop - s.start
+        return Step(UPDATES, li, lay.leaves[li], blk, (), into or full, into is not None,
+                    False, n, True, (Store(s.start, 0, n),), s, lay.leaf_p[li], lay.gather[li],
+                    True, _scalar(blk), False, full, i, r)
+
+    def _guard(self, i: int, li: int, first: int, n: int) -> Guard:
+        lay = self.layout
+        blk = lay.blocks[li]
+        into = blk.guards_into
+        full = blk.guard_function()
+        step = Step(GUARDS, li, lay.leaves[li], blk, (), into or full, into is not None, False,
+                    n, True, (Store(first, 0, n),), lay.leaf_x[li], lay.leaf_p[li],
+                    lay.gather[li], True, _scalar(blk), False, full, i,
+                    rate_of(self.rates, li))
+        dirs = tuple(int(d) for d in blk.guard_directions) or (0,) * n
+        return Guard(step, first, n, dirs, tuple(blk.guard_label(k) for k in range(n)),
+                     tuple(blk.is_terminal(k) for k in range(n)))
 
     def _output_step(self, k: int, call: Call, in_rhs: bool) -> Step:
         lay = self.layout
@@ -187,10 +316,12 @@ class ExecutionPlan:
                     any(blk.reads(p) for p in call.ports), _scalar(blk), in_rhs,
                     blk.output_function(), k)
 
-    def _derivative_step(self, i: int, li: int) -> Step:
+    def _derivative_step(self, i: int, li: int, real: bool = False) -> Step:
         lay = self.layout
         blk = lay.blocks[li]
         s = lay.leaf_x[li]
+        if lay.leaf_rate[li].is_discrete and not real:
+            return self._zero_step(i, li, s)
         into = blk.derivative_function_into()
         full = blk.derivative_function()
         n = s.stop - s.start
@@ -200,12 +331,25 @@ class ExecutionPlan:
 
     def steps_of(self, leaf: int) -> list[Step]:
         """Every step that calls a kernel of ``leaf``."""
-        return [s for s in (*self.output_steps, *self.derivative_steps) if s.leaf == leaf]
+        return [s for s in (*self.output_steps, *self.derivative_steps,
+                            *(h.step for h in self.hit_steps if h.rate >= 0),
+                            *self.update_steps, *(g.step for g in self.guards))
+                if s.leaf == leaf]
+
+
+def held_outputs(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The returning form of :func:`~blocksim.plan.hybrid.held_outputs_into`."""
+    return np.array(x, dtype=float)
+
+
+def zero_derivatives(t: float, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The returning form of :func:`~blocksim.plan.hybrid.zero_derivatives_into`."""
+    return np.zeros(len(x))
 
 
 def _scalar(block: Block) -> bool:
     return bool(getattr(block, "scalar_kernel", False))
 
 
-__all__ = ["DERIVATIVES", "OUTPUTS", "ExecutionPlan", "Step", "Store", "needed_for_derivatives",
-           "output_kernel"]
+__all__ = ["DERIVATIVES", "GUARDS", "OUTPUTS", "UPDATES", "ExecutionPlan", "Step", "Store",
+           "needed_for_derivatives", "output_kernel"]

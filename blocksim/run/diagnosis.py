@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from blocksim.backends.interpreter import fault_port, raises_for_non_finite
+from blocksim.backends.interpreter import diagnose_hit, fault_port, raises_for_non_finite
 from blocksim.errors import SimulationError
 from blocksim.run.solvers import KernelFault, NonFinite, SolverFailure
 
@@ -31,6 +31,21 @@ def explain_failure(model: CompiledModel, P: np.ndarray, exc: Exception,
     """
     where_file = f"{model.source}: " if model.source else ""
     kept = f"; the result up to t = {t_kept:.6g} s is kept in err.result"
+    if isinstance(exc, (NonFinite, KernelFault)) and exc.due is not None:
+        # produced at a sample hit: walk the hit with the interpreter from the state before
+        x = exc.x_good if isinstance(exc, NonFinite) else exc.x
+        try:
+            where = diagnose_hit(model.plan, exc.t, x, P, exc.due)
+        except Exception as e:  # noqa: BLE001 - the diagnosis must not hide the failure
+            where = ("?", "?", f"the diagnosis failed: {type(e).__name__}: {e}")
+        if where is not None or isinstance(exc, NonFinite):
+            blk, port, detail = where if where else ("?", "update", "")
+            if isinstance(exc, KernelFault) and not raises_for_non_finite(exc.exc):
+                return SimulationError(
+                    f"{where_file}block '{blk}' failed in {port} at the sample hit t = "
+                    f"{exc.t:.6g} s: {type(exc.exc).__name__}: {exc.exc}{kept}",
+                    time=exc.t, block=blk, port=port)
+            return _non_finite(where_file, blk, port, exc.t, detail, kept)
     if isinstance(exc, NonFinite):
         try:
             where = _locate_non_finite(model, P, exc)

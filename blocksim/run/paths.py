@@ -76,7 +76,9 @@ def choose_path(model: CompiledModel, fast: Any, solver: str) -> tuple[Any, dict
         return None, {"used": False, "reason": why}
     try:
         plan = model.fast_plan()
-        if solver in FIXED_STEP:
+        if model.plan.n_guards:
+            pass  # events: the Python-stepped loops on the compiled rhs, outputs and guards
+        elif solver in FIXED_STEP:
             plan.prepare_loop()
         elif solver == "RK45":
             plan.prepare_rk45()  # compiled RK45 loop: compile now, not inside the run's time

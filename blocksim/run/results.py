@@ -47,6 +47,7 @@ class SimulationResult:
         states: Mapping[str, tuple[int, int]],
         state_names: list[str],
         meta: dict[str, Any] | None = None,
+        events: Iterable[tuple[float, str, str]] | None = None,
     ):
         self.t = np.asarray(t, dtype=float)
         self.Y = np.asarray(Y, dtype=float)
@@ -56,6 +57,9 @@ class SimulationResult:
         self._states = {k: (int(a), int(b)) for k, (a, b) in states.items()}
         self.state_names = list(state_names)
         self.meta: dict[str, Any] = dict(meta or {})
+        #: the run's zero-crossing events, in order: ``(t, block, guard)``
+        self.events: list[tuple[float, str, str]] = [
+            (float(t), str(b), str(g)) for t, b, g in (events or ())]
 
     # -- access ----------------------------------------------------------------------------------
     @property
@@ -123,6 +127,7 @@ class SimulationResult:
             "states": self._states,
             "state_names": self.state_names,
             "meta": jsonable(self.meta),
+            **({"events": [list(e) for e in self.events]} if self.events else {}),
         }
 
     def save(self, path: str | os.PathLike, *, compress: bool | None = None) -> Path:
@@ -204,7 +209,8 @@ class SimulationResult:
         return cls(t, Y, X,
                    {k: (v[0], tuple(v[1]), v[2]) for k, v in layout["signals"].items()},
                    {k: tuple(v) for k, v in layout["states"].items()},
-                   layout["state_names"], layout["meta"])
+                   layout["state_names"], layout["meta"],
+                   [tuple(e) for e in layout.get("events", ())])
 
     def to_pandas(self, names: Iterable[str] | None = None) -> Any:
         """A :class:`pandas.DataFrame` of the given (default all) signals: one column per

@@ -221,9 +221,8 @@ def test_lti_with_feedthrough_refuses_derivative_outputs():
         LTI(control.tf([2.0, 1.0], [1.0, 3.0]), n_derivatives=1)
 
 
-def test_lti_rejects_discrete_and_malformed_systems():
-    with pytest.raises(bs.DiagramError, match="continuous"):
-        LTI(control.tf([1.0], [1.0, -0.5], dt=0.1))
+def test_lti_rejects_malformed_systems():
+    # (a discrete system, dt > 0, is a discrete block: tests/hybrid)
     with pytest.raises(bs.DiagramError, match="num and den"):
         LTI(num=[1.0])
     with pytest.raises(bs.DiagramError, match="expected"):

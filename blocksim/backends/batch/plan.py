@@ -181,7 +181,7 @@ class BatchPlan:
         for step in m.plan.derivative_steps:
             s = step.x
             target = f"dX[{s.start}:{s.stop}]"
-            lines, held = call_lines(step, target, f"d{step.leaf}")
+            lines, held = call_lines(step, target, f"d{step.index}")
             if held == "_r":
                 lines.append(f"    st(dX, {s.start}, _r)")
             elif held:

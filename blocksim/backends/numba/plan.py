@@ -11,7 +11,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blocksim.backends.numba import cache
-from blocksim.backends.numba.codegen import SIG_INTEGRATE, SIG_RHS_FINITE, Generated, generate
+from blocksim.backends.numba.codegen import (
+    SIG_INTEGRATE,
+    SIG_INTEGRATE_HYBRID,
+    SIG_RHS_FINITE,
+    Generated,
+    generate,
+)
 from blocksim.backends.numba.convert import Converter
 from blocksim.backends.numba.intrinsics import view
 from blocksim.backends.numba.rk45 import SIG_RK45
@@ -253,7 +259,8 @@ class FastPlan:
         Raises:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
-        return self._prepare("integrate", SIG_INTEGRATE, "fixed-step loop")
+        sig = SIG_INTEGRATE_HYBRID if self.plan.hybrid else SIG_INTEGRATE
+        return self._prepare("integrate", sig, "fixed-step loop")
 
     def prepare_rk45(self) -> Any:
         """Compile (or load) the compiled RK45 loop now; returns it.

@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from blocksim.backends.numba.rk45 import integrate_rk45
-from blocksim.run.solvers import KernelFault, NonFinite, Progress, Trajectory, first_bad_stage
+from blocksim.run.hits import nearest_rows
+from blocksim.run.solvers import (
+    KernelFault,
+    NonFinite,
+    Progress,
+    Trajectory,
+    apply_hit,
+    first_bad_stage,
+)
 
 if TYPE_CHECKING:
     from blocksim.backends.numba.plan import FastPlan
@@ -36,6 +44,18 @@ class FastRun:
         self.Y = self.W[:plan.n_outputs]
         self._rhs = plan.module.rhs
         self._outputs = plan.module.outputs
+        #: ``hit(t, X, due)`` for a plan with sample rates, else ``None``
+        self.hit = self._hit if plan.plan.hybrid else None
+        #: ``guards(t, X, G) -> G`` for a plan with guards, else ``None``
+        self.guards = self._guards if plan.plan.n_guards else None
+
+    def _hit(self, t: float, X: np.ndarray, due: np.ndarray) -> np.ndarray:
+        self.module.hit(t, X, self.P, self.W, np.ascontiguousarray(due, dtype=np.int64))
+        return X
+
+    def _guards(self, t: float, X: np.ndarray, G: np.ndarray) -> np.ndarray:
+        self.module.guards(t, np.ascontiguousarray(X, dtype=np.float64), self.P, self.W, G)
+        return G
 
     # -- the calls integrate_adaptive and analysis make -------------------------------------
     def rhs_into(self, t: float, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
@@ -106,7 +126,10 @@ class FastRun:
         XLOG = np.empty((n_log, n))
         YLOG = np.empty((n_log, kidx.size))
         K = np.empty((5, n))
-        ST = np.zeros(2, dtype=np.int64)
+        ST = np.zeros(3, dtype=np.int64)
+        hybrid = self.hit is not None
+        rows = nearest_rows(grid, times.hits) if hybrid else None
+        extra = (rows, np.ascontiguousarray(times.due, dtype=np.int64)) if hybrid else ()
         rk4 = method == "rk4"
         stages = 4 if rk4 else 1
         last_report = _time.perf_counter()
@@ -123,7 +146,7 @@ class FastRun:
             while i0 < nsteps:
                 i1 = min(i0 + CHUNK_STEPS, nsteps)
                 status = int(loop(grid, t_hi_of, mask, i0, i1, rk4, X, self.P, self.W, K,
-                                  kidx, TLOG, XLOG, YLOG, ST))
+                                  kidx, TLOG, XLOG, YLOG, ST, *extra))
                 if status:
                     break
                 i0 = i1
@@ -139,6 +162,8 @@ class FastRun:
             keep_logged()
             i = int(ST[0])
             t = float(grid[i])
+            if ST[2]:  # inside a sample hit: xs is the state before it
+                raise KernelFault(t, K[4].copy(), exc, due=times.due[rows[i]]) from exc
             h = float(grid[i + 1]) - t
             xs = K[4].copy()
             cands = [(t, X.copy()), (t + 0.5 * h, xs), (float(t_hi_of[i]), xs)]
@@ -147,6 +172,10 @@ class FastRun:
         if status:
             i = int(ST[0])
             t = float(grid[i])
+            if status == 3:  # not finite after the sample hit at step i; xs: before it
+                traj.n_rhs += i * stages
+                traj.n_steps += i
+                raise NonFinite(t, K[4].copy(), t, due=times.due[rows[i]])
             if status == 1:  # a logged output is not finite; X is the step's start state
                 traj.n_rhs += i * stages
                 traj.n_steps += i
@@ -161,6 +190,8 @@ class FastRun:
         traj.n_rhs += nsteps * stages
         traj.n_steps += nsteps
         t_end = float(grid[-1])
+        if hybrid and rows[-1] >= 0:
+            apply_hit(self.hit, t_end, X, times.due[rows[-1]])
         try:
             Y = self.outputs(t_end, X)
         except Exception as exc:

@@ -1,0 +1,408 @@
+"""Zero-crossing events: guards checked after every accepted step, located, reset, logged.
+
+A block declares guards ``g(t, x, u, p)`` (:attr:`blocksim.model.block.Block.guards`) with a
+direction each (+1 rising, -1 falling, 0 either). After every accepted step the guards are
+evaluated at its end (one output evaluation, then the guard kernels: the backend's
+``guards(t, X, G)``); a sign change in the declared direction is located by
+:func:`scipy.optimize.brentq` to ``RunSettings.event_tol`` on the step's dense output
+(adaptive solvers) or on its cubic Hermite interpolant (fixed step, after which the step is
+taken again up to the event). The earliest event of the step wins (guards crossing within
+``event_tol`` of it fire together, in leaf order); the samples before it are logged, each
+firing block's :meth:`~blocksim.model.block.Block.reset` gives its new state, and the
+integration restarts at the event time. A terminal guard ends the run there (status ok).
+
+**Re-arming.** After a reset the fired guard is normally on its crossed side. When the reset
+sends it back (its value, or its motion just after the reset, points to the side it came
+from, as a ball's reversed velocity does), the guard is re-armed at the level it has then:
+if it crosses that level again in its direction, that is the next event. A ball whose
+rebounds shrink to nothing (Zeno) then gives ever closer events, and the chattering limit
+ends the run instead of letting the ball sink through the floor.
+
+**Chattering.** More than ``RunSettings.max_chatter`` events within
+``RunSettings.chatter_window`` seconds stop the run with :class:`Chattering` (the caller turns
+it into a :class:`~blocksim.errors.SimulationError` naming the block, guard and time, with the
+partial result).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from blocksim.errors import SimulationError
+from blocksim.run.solvers import NonFinite, SolverFailure, Trajectory, apply_hit
+
+if TYPE_CHECKING:
+    from blocksim.plan import ExecutionPlan
+    from blocksim.run.settings import RunSettings, RunTimes
+
+
+#: The smallest relative tolerance brentq accepts (4 eps), a little above it.
+BRENTQ_RTOL = 4.5 * 2.220446049250313e-16
+#: With guards, an adaptive step is at most the horizon over this.
+MAX_STEP_FRACTION = 50
+
+
+class Chattering(Exception):
+    """Too many events in too short a time: ``t``, ``block``, ``guard``, ``count``."""
+
+    def __init__(self, t: float, block: str, guard: str, count: int, window: float):
+        super().__init__(f"chattering: {count} events within {window:g} s at t = {t:.10g} s "
+                         f"(the last: block '{block}', guard '{guard}')")
+        self.t, self.block, self.guard, self.count = t, block, guard, count
+
+
+class EventState:
+    """The guards of one run: their sides, levels and the events so far."""
+
+    def __init__(self, plan: ExecutionPlan, P: np.ndarray, settings: RunSettings,
+                 outputs: Callable, guards: Callable, rhs: Callable):
+        self.plan, self.P = plan, P
+        self.outputs, self._guards, self.rhs = outputs, guards, rhs
+        lay = plan.layout
+        rows = [(g, k) for g in plan.guards for k in range(g.n)]
+        self.n = len(rows)
+        self.leaf = [g.step.leaf for g, _ in rows]
+        self.local = [k for _, k in rows]
+        self.label = [lay.leaves[g.step.leaf] for g, _ in rows]
+        self.name = [g.names[k] for g, k in rows]
+        self.direction = np.array([g.directions[k] for g, k in rows], dtype=float)
+        self.terminal = [g.terminal[k] for g, k in rows]
+        self.tol = float(settings.event_tol)
+        self.max_chatter = int(settings.max_chatter)
+        self.window = float(settings.chatter_window)
+        self.G = np.zeros(self.n)
+        self.side = np.zeros(self.n)
+        self.level = np.zeros(self.n)
+        self.recent: deque[float] = deque()
+        self.events: list[tuple[float, str, str]] = []
+
+    def values(self, t: float, X: np.ndarray) -> np.ndarray:
+        """The guards at ``(t, X)`` (a new array)."""
+        return np.array(self._guards(t, X, self.G), dtype=float)
+
+    def start(self, t: float, X: np.ndarray) -> np.ndarray:
+        """Sides at the start (or a restart) of an integration; returns the guards."""
+        g = self.values(t, X)
+        self._sides(g)
+        return g
+
+    def _sides(self, g: np.ndarray) -> None:
+        rel = g - self.level
+        s = np.sign(rel)
+        self.side = np.where(s != 0, s, self.side)
+        back = (self.level != 0) & (self.side * g > 0)  # left the re-arm level's zone
+        self.level[back] = 0.0
+
+    def crossed(self, g_new: np.ndarray) -> np.ndarray:
+        """Indices of the guards whose crossing in their direction ends in ``g_new``."""
+        rel = g_new - self.level
+        s, d = self.side, self.direction
+        hit = (s != 0) & (s * rel <= 0) & ((d == 0) | (d == -s))
+        return np.flatnonzero(hit)
+
+    def after_step(self, g_new: np.ndarray) -> None:
+        """Sides after a step without events."""
+        self._sides(g_new)
+
+    def locate(self, j: int, f: Callable[[float], float], ta: float, tb: float) -> float:
+        """The time of guard ``j``'s crossing of its level in ``[ta, tb]``."""
+        from scipy.optimize import brentq
+
+        L, s = self.level[j], self.side[j]
+        fa, fb = f(ta) - L, f(tb) - L
+        if not fa * s > 0:
+            # at the level (a re-armed guard's restart): a point of the step on its side
+            fa = 0.0
+            for frac in (0.25, 0.5, 0.75, 1e-6):
+                tm = ta + frac * (tb - ta)
+                if (f(tm) - L) * s > 0:
+                    ta, fa = tm, f(tm) - L
+                    break
+            if fa == 0.0:
+                return ta
+        if fb == 0.0:
+            return tb
+        r = float(brentq(lambda t: f(t) - L, ta, tb, xtol=self.tol, rtol=BRENTQ_RTOL))
+        step = self.tol
+        while (f(r) - L) * s > 0 and r < tb:  # the event time is on the crossed side
+            r = min(r + step, tb)
+            step *= 2.0
+        return r
+
+    def earliest(self, idx: np.ndarray, g_of: Callable[[float], np.ndarray], ta: float,
+                 tb: float) -> tuple[float, list[int]]:
+        """The earliest crossing among guards ``idx`` and every guard crossing within the
+        tolerance of it (leaf order)."""
+        times = [self.locate(int(j), lambda t, j=int(j): float(g_of(t)[j]), ta, tb)
+                 for j in idx]
+        t_ev = min(times)
+        fired = sorted(int(j) for j, tj in zip(idx, times, strict=True)
+                       if tj <= t_ev + self.tol)
+        return t_ev, fired
+
+    def fire(self, t: float, X: np.ndarray, fired: list[int]) -> bool:
+        """Apply the resets of the ``fired`` guards at ``t`` to ``X`` (in place); log the
+        events; re-arm; returns whether a terminal guard fired.
+
+        Raises:
+            Chattering: the chattering limit was passed.
+            NonFinite: a reset gave a non-finite state.
+        """
+        lay = self.plan.layout
+        x_before = X.copy()
+        crossing = {j: -self.side[j] for j in fired}
+        for j in fired:
+            li, k = self.leaf[j], self.local[j]
+            Y = np.array(self.outputs(t, X), dtype=float)
+            blk = lay.blocks[li]
+            sl = lay.leaf_x[li]
+            new = blk.reset(t, X[sl].copy(), Y[lay.gather[li]], self.P[lay.leaf_p[li]], k)
+            X[sl] = np.asarray(new, dtype=float).reshape(-1)
+            self._log(t, j)
+        if not np.isfinite(X).all():
+            raise NonFinite(t, x_before, t)
+        g0 = self.values(t, X)
+        d = np.asarray(self.rhs(t, X), dtype=float)
+        delta = max(self.tol, 1e-12 * max(1.0, abs(t)))
+        g1 = self.values(t + delta, X + delta * d)
+        for j in range(self.n):
+            if j in crossing:
+                c = crossing[j]
+                if g0[j] != 0 and np.sign(g0[j]) == -c:
+                    self.side[j], self.level[j] = -c, 0.0  # the reset sent it back
+                elif (g1[j] - g0[j]) * c < 0:
+                    self.side[j], self.level[j] = -c, g0[j]  # re-armed at its level
+                else:
+                    self.side[j], self.level[j] = c, 0.0
+            elif g0[j] - self.level[j] != 0:
+                self.side[j] = np.sign(g0[j] - self.level[j])
+        return any(self.terminal[j] for j in fired)
+
+    def _log(self, t: float, j: int) -> None:
+        self.events.append((t, self.label[j], self.name[j]))
+        self.recent.append(t)
+        while self.recent and self.recent[0] < t - self.window:
+            self.recent.popleft()
+        if len(self.recent) > self.max_chatter:
+            raise Chattering(t, self.label[j], self.name[j], len(self.recent), self.window)
+
+
+def _logger(outputs: Callable, keep: np.ndarray | None, traj: Trajectory) -> Callable:
+    def log(t: float, x: np.ndarray) -> None:
+        Y = outputs(t, x)
+        if not np.isfinite(Y).all():
+            raise NonFinite(t, np.array(x, dtype=float), t)
+        traj.t.append(t)
+        traj.X.append(np.array(x, dtype=float))
+        traj.Y.append(np.array(Y, dtype=float) if keep is None else Y[keep])
+    return log
+
+
+def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: RunTimes,
+                              settings: RunSettings, keep: np.ndarray | None,
+                              traj: Trajectory, hit: Callable | None = None) -> Trajectory:
+    """Adaptive integration with scipy's ``settings.solver`` and events (module docstring):
+    ``fns`` gives ``rhs(t, x)`` and ``outputs(t, x)``; pieces end at breakpoints and hits."""
+    import scipy.integrate
+
+    cls = getattr(scipy.integrate, settings.solver)
+    # Guards are checked at the ends of steps: a step over which a guard crosses twice
+    # would miss both crossings. As Simulink does by default, steps are at most a fiftieth
+    # of the horizon (a smaller max_step is kept).
+    max_step = min(settings.max_step, (times.t1 - times.t0) / MAX_STEP_FRACTION)
+    opts = {"rtol": settings.rtol, "atol": settings.atol, "max_step": max_step}
+    t_log = times.t_log
+    hit_at = {float(th): r for r, th in enumerate(times.hits)} if hit is not None else {}
+    log = _logger(fns.outputs, keep, traj)
+    X = np.array(x0, dtype=float)
+    k = 0  # next log time
+    pieces = times.pieces
+    for j, (a, b) in enumerate(pieces):
+        final = j == len(pieces) - 1
+        b_minus = math.nextafter(b, -math.inf)
+
+        def fun(t: float, x: np.ndarray, _a=a, _b=b, _bm=b_minus) -> np.ndarray:
+            d = fns.rhs(t if t < _b else _bm, x)
+            if not (np.isfinite(d).all() and np.isfinite(x).all()):
+                raise NonFinite(t, traj.X[-1] if traj.X else x0, traj.t[-1] if traj.t else _a,
+                                np.array(x))
+            return d
+
+        if a in hit_at:
+            apply_hit(hit, a, X, times.due[hit_at[a]])
+        end_log = final and b not in hit_at
+        t = a
+        while k < len(t_log) and t_log[k] <= t:
+            log(float(t_log[k]), X)
+            k += 1
+        g_prev = ev.start(t, X)
+        solver = cls(fun, t, X, b, **opts)
+        while solver.status == "running":
+            message = solver.step()
+            if solver.status == "failed":
+                raise SolverFailure(f"{settings.solver} failed at t = {solver.t:.6g} s: "
+                                    f"{message}", float(solver.t), solver.y.copy())
+            traj.n_steps += 1
+            t_old, t_new = float(solver.t_old), float(solver.t)
+            x_new = solver.y
+            g_new = ev.values(t_new, x_new)
+            idx = ev.crossed(g_new)
+            dense = solver.dense_output() if (idx.size or k < len(t_log)) else None
+            if idx.size:
+                t_ev, fired = ev.earliest(idx, lambda s, _d=dense: ev.values(s, _d(s)), t_old,
+                                          t_new)
+                while k < len(t_log) and t_log[k] < t_ev:
+                    log(float(t_log[k]), dense(float(t_log[k])))
+                    k += 1
+                X = np.array(dense(t_ev), dtype=float) if t_ev < t_new else x_new.copy()
+                terminal = ev.fire(t_ev, X, fired)
+                if terminal:
+                    log(t_ev, X)
+                    traj.n_rhs += int(solver.nfev)
+                    return traj
+                traj.n_rhs += int(solver.nfev)
+                g_prev = ev.start(t_ev, X)
+                solver = cls(fun, t_ev, X, b, **opts)
+                continue
+            while k < len(t_log) and (t_log[k] < t_new or (t_log[k] == t_new and (
+                    end_log or t_new < b))):
+                tk = float(t_log[k])
+                log(tk, x_new if tk == t_new else dense(tk))
+                k += 1
+            ev.after_step(g_new)
+            g_prev = g_new
+        del g_prev
+        traj.n_rhs += int(solver.nfev)
+        X = solver.y.copy()
+    t1 = pieces[-1][1]
+    if t1 in hit_at:
+        apply_hit(hit, t1, X, times.due[hit_at[t1]])
+        if k < len(t_log) and t_log[k] == t1:
+            log(t1, X)
+    return traj
+
+
+def _rk_step(rhs_into: Callable, method: str, t: float, X: np.ndarray, h: float,
+             t_hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """One RK4 or Euler step from ``(t, X)``: the new state and ``f(t, X)``."""
+    k1 = rhs_into(t, X, np.empty(X.size)).copy()
+    if method != "rk4":
+        return X + h * k1, k1
+    k2 = rhs_into(t + 0.5 * h, X + 0.5 * h * k1, np.empty(X.size)).copy()
+    k3 = rhs_into(t + 0.5 * h, X + 0.5 * h * k2, np.empty(X.size)).copy()
+    k4 = rhs_into(t_hi, X + h * k3, np.empty(X.size)).copy()
+    return X + (h / 6.0) * ((k1 + k4) + (k2 + k3) * 2.0), k1
+
+
+def _hermite(t0: float, x0: np.ndarray, f0: np.ndarray, t1: float, x1: np.ndarray,
+             f1: np.ndarray) -> Callable[[float], np.ndarray]:
+    h = t1 - t0
+
+    def at(t: float) -> np.ndarray:
+        s = (t - t0) / h
+        h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+        h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+        return h00 * x0 + h10 * h * f0 + h01 * x1 + h11 * h * f1
+    return at
+
+
+def integrate_events_fixed(fns: Any, ev: EventState, x0: np.ndarray, times: RunTimes,
+                           settings: RunSettings, keep: np.ndarray | None,
+                           traj: Trajectory, hit: Callable | None = None) -> Trajectory:
+    """Fixed-step integration (``rk4``/``euler``) with events (module docstring): a step
+    whose end shows a crossing is interpolated (cubic Hermite), the event located, the step
+    taken again up to it, the reset applied, and the rest of the step taken."""
+    from blocksim.run.hits import nearest_rows
+
+    grid, log_mask, t_hi_of = times.fixed_grid(settings.dt)
+    rows = nearest_rows(grid, times.hits) if hit is not None else None
+    method = settings.solver
+    stages = 4 if method == "rk4" else 1
+    log = _logger(fns.outputs, keep, traj)
+    rhs_into = fns.rhs_into
+    X = np.array(x0, dtype=float)
+    ev.start(float(grid[0]), X)
+    for i in range(len(grid) - 1):
+        t, t_end = float(grid[i]), float(grid[i + 1])
+        if rows is not None and rows[i] >= 0:
+            apply_hit(hit, t, X, times.due[rows[i]])
+            ev.start(t, X)
+        if log_mask[i]:
+            log(t, X)
+        t_hi = float(t_hi_of[i])
+        while True:
+            h = t_end - t
+            x_new, f0 = _rk_step(rhs_into, method, t, X, h, t_hi)
+            traj.n_rhs += stages
+            if not np.isfinite(x_new).all():
+                raise NonFinite(t, X.copy(), t)
+            g_new = ev.values(t_end, x_new)
+            idx = ev.crossed(g_new)
+            if not idx.size:
+                ev.after_step(g_new)
+                X = x_new
+                break
+            f1 = rhs_into(t_end, x_new, np.empty(X.size)).copy()
+            interp = _hermite(t, X, f0, t_end, x_new, f1)
+            t_ev, fired = ev.earliest(idx, lambda s, _i=interp: ev.values(s, _i(s)), t, t_end)
+            if t_ev > t:
+                X, _ = _rk_step(rhs_into, method, t, X, t_ev - t, t_ev)
+                traj.n_rhs += stages
+            if ev.fire(t_ev, X, fired):
+                log(t_ev, X)
+                return traj
+            ev.start(t_ev, X)
+            t = t_ev
+            if t >= t_end:
+                break
+        traj.n_steps += 1
+    t_end = float(grid[-1])
+    if rows is not None and rows[-1] >= 0:
+        apply_hit(hit, t_end, X, times.due[rows[-1]])
+    log(t_end, X)
+    return traj
+
+
+def run_with_events(plan: ExecutionPlan, fns: Any, P: np.ndarray, x0: np.ndarray,
+                    times: RunTimes, settings: RunSettings, keep: np.ndarray | None,
+                    traj: Trajectory, hit: Callable | None = None) -> Trajectory:
+    """A run of a plan with guards on the bound functions ``fns`` (plain or compiled:
+    ``rhs``, ``rhs_into``, ``outputs``, ``guards``); the events go to ``traj.events``."""
+    ev = EventState(plan, P, settings, fns.outputs, fns.guards, fns.rhs)
+    traj.events = ev.events
+    if settings.fixed_step:
+        return integrate_events_fixed(fns, ev, x0, times, settings, keep, traj, hit)
+    return integrate_events_adaptive(fns, ev, x0, times, settings, keep, traj, hit)
+
+
+def chattering_error(source: str | None, exc: Chattering, t_kept: float) -> SimulationError:
+    """The :class:`SimulationError` of a chattering run (block, guard and time named)."""
+    where = f"{source}: " if source else ""
+    return SimulationError(
+        f"{where}block '{exc.block}' is chattering: {exc.count} events within the "
+        f"chattering window at t = {exc.t:.10g} s (the last: guard '{exc.guard}'), more than "
+        f"max_chatter allows (a Zeno behaviour, or a guard that keeps firing); the result up "
+        f"to t = {t_kept:.6g} s is kept in err.result", time=exc.t, block=exc.block,
+        port=exc.guard)
+
+
+def write_events_csv(path: Any, events: list[tuple[float, str, str]]) -> None:
+    """``events`` as CSV: a header ``t,block,guard`` and one row per event (``t`` with 17
+    significant digits: read back exactly)."""
+    import csv
+
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "block", "guard"])
+        for t, block, guard in events:
+            w.writerow([repr(float(t)), block, guard])
+
+
+__all__ = ["BRENTQ_RTOL", "MAX_STEP_FRACTION", "Chattering", "EventState", "chattering_error",
+           "integrate_events_adaptive", "integrate_events_fixed", "run_with_events",
+           "write_events_csv"]
