@@ -197,6 +197,15 @@ def linearize(
     import control
 
     model = model_of(system)
+    if model.plan.rates:  # sample times: blocksim.analysis.discrete (or a clear refusal)
+        from blocksim.analysis.discrete import discrete_linearize
+
+        if openings:
+            raise DiagramError("linearize: loop openings are not supported for a discrete "
+                               "diagram")
+        return discrete_linearize(model, x, inputs=inputs, outputs=outputs, t=t,
+                                  params=params, input_values=input_values, eps=eps,
+                                  name=name)
     where = operating(model, x, t, params, input_values)
     A, B, C, D, pts, sources = linear_matrices(model, where, inputs, outputs, openings,
                                                method=method, eps=eps)

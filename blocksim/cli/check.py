@@ -20,7 +20,26 @@ def cmd_check(args: argparse.Namespace) -> int:
     runner = f", runner {spec.runner}" if spec.runner else ""
     print(f"{spec.source}: ok: {model.summary()}; {n_wires} wires; "
           f"solver {settings.describe()}{horizon}{runner}")
+    for line in rate_lines(model):
+        print(line)
     return EXIT_OK
+
+
+def rate_lines(model: Any) -> list[str]:
+    """Each block's rate, one line per rate: ``  discrete (period 0.01 s, offset 0 s):
+    sensor, ...``; a diagram without sample times: ``  rates: every block continuous``."""
+    lay = model.layout
+    groups: dict[str, list[str]] = {}
+    for li, name in enumerate(lay.leaves):
+        if name in model.inputs:
+            continue
+        rate = lay.leaf_rate[li].describe()
+        if lay.leaf_group[li]:
+            rate += f", sampled subsystem '{lay.leaf_group[li]}'"
+        groups.setdefault(rate, []).append(name)
+    if list(groups) in ([], ["continuous"]):
+        return ["  rates: every block continuous"]
+    return [f"  {rate}: {', '.join(names)}" for rate, names in groups.items()]
 
 
 def _all_wires(d: Any) -> list:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from blocksim.drawing.layout import COLORS, cluster_title, type_label
+from blocksim.drawing.layout import cluster_title, node_color, rate_colors, type_label
 from blocksim.drawing.wires import selection_label
 from blocksim.model.diagram import Diagram, Endpoint
 
@@ -24,6 +24,7 @@ def to_dot(diagram: Diagram, *, depth: int | None = None) -> str:
              '  node [shape=record, fontname="Helvetica", fontsize=10, style=filled];',
              '  edge [fontname="Helvetica", fontsize=8];']
     edges: list[str] = []
+    palette = rate_colors(diagram)
 
     def node_id(prefix: str, name: str) -> str:
         return _q(prefix + name)
@@ -59,9 +60,7 @@ def to_dot(diagram: Diagram, *, depth: int | None = None) -> str:
             mid = f"{_rec(name)}\\n{_rec(tname)}"
             label = "|".join(x for x in (f"{{{ins}}}" if ins else "", mid,
                                          f"{{{outs}}}" if outs else "") if x)
-            color = COLORS["collapsed"] if isinstance(child, Diagram) else (
-                COLORS["source"] if not child.input_ports else
-                COLORS["stateful"] if child.n_states else COLORS["static"])
+            color = node_color(child, palette)
             lines.append(f"{indent}{node_id(prefix, name)} [label=\"{{{label}}}\", "
                          f"fillcolor={_q(color)}];")
         for w in d.wires:

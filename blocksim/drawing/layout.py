@@ -37,6 +37,43 @@ CHAR = 5.6  # width of one character at the port-label font size
 
 COLORS = {"source": "#e2f0dd", "stateful": "#fde8cc", "static": "#dde7f6",
           "collapsed": "#e9e1f5", "terminal": "#ffffff"}
+#: Blocks at a sample time are coloured by rate, as Simulink does: the fastest discrete rate
+#: red, the next green, then blue, yellow, magenta, cyan (then again from red); continuous
+#: blocks keep the colours above.
+RATE_COLORS = ("#f4a6a6", "#a8dfa8", "#a9c4f0", "#f2de8a", "#dcb4ee", "#a6e3df")
+
+
+def rate_colors(d: Diagram) -> dict[tuple[float, float], str]:
+    """Every discrete rate (period, offset) of ``d`` and its subsystems -> its colour."""
+    rates: set[tuple[float, float]] = set()
+
+    def walk(x: Diagram) -> None:
+        for node in (x, *x.blocks.values()):
+            st = getattr(node, "sample_time", None)
+            if st is not None and st.is_discrete:
+                rates.add((st.period, st.offset))
+        for child in x.blocks.values():
+            if isinstance(child, Diagram):
+                walk(child)
+
+    walk(d)
+    return {r: RATE_COLORS[k % len(RATE_COLORS)] for k, r in enumerate(sorted(rates))}
+
+
+def node_color(b: Block | Diagram, palette: Mapping[tuple[float, float], str],
+               inherited: Any = None) -> str:
+    """A box's colour: its rate's (:func:`rate_colors`) if it runs at a sample time (its
+    own, or ``inherited`` from the sampled subsystem it is in), else source / stateful /
+    static (a collapsed subsystem: ``collapsed``)."""
+    st = getattr(b, "sample_time", None)
+    if (st is None or not st.is_discrete) and inherited is not None:
+        st = inherited
+    if st is not None and st.is_discrete:
+        return palette.get((st.period, st.offset), RATE_COLORS[0])
+    if isinstance(b, Diagram):
+        return COLORS["collapsed"]
+    return (COLORS["source"] if not b.input_ports else COLORS["stateful"] if b.n_states
+            else COLORS["static"])
 
 
 @dataclass
@@ -77,14 +114,11 @@ def type_label(b: Block) -> str:
     return registry.type_name_of(b) or b.type_name
 
 
-def _block_item(name: str, b: Block | Diagram, kind: str) -> Item:
+def _block_item(name: str, b: Block | Diagram, kind: str,
+                palette: Mapping[tuple[float, float], str], inherited: Any = None) -> Item:
     ins, outs = list(b.input_ports), list(b.output_ports)
-    if isinstance(b, Diagram):
-        tname, color = "subsystem", COLORS["collapsed"]
-    else:
-        tname = type_label(b)
-        color = (COLORS["source"] if not ins else COLORS["stateful"] if b.n_states
-                 else COLORS["static"])
+    tname = "subsystem" if isinstance(b, Diagram) else type_label(b)
+    color = node_color(b, palette, inherited)
     li = max((len(p) for p in ins), default=0)
     lo = max((len(p) for p in outs), default=0)
     w = max(84.0, 7.2 * len(name) + 16, 6.2 * len(tname) + 16, CHAR * (li + lo) + 34)
@@ -93,8 +127,12 @@ def _block_item(name: str, b: Block | Diagram, kind: str) -> Item:
 
 
 def layout_level(d: Diagram, prefix: str = "", depth: int | None = None,
-                 positions: Mapping[str, Any] | None = None) -> Level:
-    """Lay out diagram ``d`` (recursively into subsystems down to ``depth`` levels)."""
+                 positions: Mapping[str, Any] | None = None,
+                 palette: Mapping[tuple[float, float], str] | None = None,
+                 inherited: Any = None) -> Level:
+    """Lay out diagram ``d`` (recursively into subsystems down to ``depth`` levels); blocks
+    at a sample time get their rate's colour from ``palette`` (default: ``d``'s rates)."""
+    palette = rate_colors(d) if palette is None else palette
     items: dict[str, Item] = {}
     for name in d.exposed_inputs:
         items[f"@in.{name}"] = Item(name, "in", TERM_W + CHAR * max(0, len(name) - 5), TERM_H,
@@ -102,13 +140,15 @@ def layout_level(d: Diagram, prefix: str = "", depth: int | None = None,
     for name, child in d.blocks.items():
         if isinstance(child, Diagram) and (depth is None or depth > 0):
             sub = layout_level(child, f"{prefix}{name}.", None if depth is None else depth - 1,
-                               child.meta.get("layout"))
+                               child.meta.get("layout"), palette,
+                               child.sample_time if child.sample_time.is_discrete
+                               else inherited)
             it = Item(name, "cluster", sub.w, sub.h, list(child.input_ports),
                       list(child.output_ports), cluster_title(child), sub=sub)
             items[name] = it
         else:
             items[name] = _block_item(name, child, "collapsed" if isinstance(child, Diagram)
-                                      else "block")
+                                      else "block", palette, inherited)
     for name in d.exposed_outputs:
         items[f"@out.{name}"] = Item(name, "out", TERM_W + CHAR * max(0, len(name) - 5), TERM_H,
                                      ins=[name], color=COLORS["terminal"])

@@ -37,7 +37,7 @@ DIAGRAM_KEYS = ("name", "description", "format")
 #: Keys of ``[solver]``: the run settings (:data:`~blocksim.run.settings.FILE_KEYS`).
 SOLVER_KEYS = FILE_KEYS
 #: Keys of a ``type = "subsystem"`` block.
-SUBSYSTEM_KEYS = ("type", "file", "use", "parameters", "parameter_set")
+SUBSYSTEM_KEYS = ("type", "file", "use", "parameters", "parameter_set", "sample_time", "method")
 
 #: Added to messages about a key named ``wires`` that TOML put into the table above it.
 WIRES_HINT = ("; TOML puts every key after a [table] header into that table, so the "

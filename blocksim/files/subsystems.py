@@ -8,6 +8,7 @@ definitions are refused with the chain that closes them.
 
 from __future__ import annotations
 
+import copy
 import errno
 import os
 import stat
@@ -106,11 +107,24 @@ class SubsystemBuilder:
         if self.depth >= MAX_SUBSYSTEM_DEPTH:
             raise ctx.error(f"subsystems nested deeper than the limit of {MAX_SUBSYSTEM_DEPTH} "
                             "levels", bpath)
+        # sample_time / method: the subsystem runs at a sample time (docs/hybrid.md)
+        rate = {k: scope.resolve(btable[k], bpath, k) for k in ("sample_time", "method")
+                if k in btable}
+        table = {k: v for k, v in btable.items() if k not in rate}
         self.depth += 1
         try:
-            return self._subsystem(f, bpath, bname, btable, scope, overrides, files, uses)
+            sub = self._subsystem(f, bpath, bname, table, scope, overrides, files, uses)
         finally:
             self.depth -= 1
+        if "method" in rate and "sample_time" not in rate:
+            raise ctx.error("method needs a sample_time (the subsystem's period)", bpath,
+                            "method")
+        if rate:
+            try:
+                sub = copy.copy(sub).run_at(rate["sample_time"], rate.get("method", "rk4"))
+            except DiagramError as e:
+                raise ctx.error(str(e), bpath, "sample_time") from None
+        return sub
 
     def _subsystem(self, f: AnyDiagramFile, bpath: tuple[str, ...], bname: str, btable: dict,
                    scope: Scope, overrides: dict[str, Any], files: list[tuple[Path, str]],
