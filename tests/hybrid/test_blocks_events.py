@@ -23,9 +23,9 @@ PI = math.pi
 TOL = 1e-9
 
 PATHS = {
-    "rk4-plain": ({"solver": "rk4", "dt": 1e-3}, False),
+    "rk4-plain": ({"solver": "rk4", "dt": 2e-3}, False),
     "RK45-plain": ({"solver": "RK45", "rtol": 1e-12, "atol": 1e-12}, False),
-    "rk4-compiled": ({"solver": "rk4", "dt": 1e-3}, True),
+    "rk4-compiled": ({"solver": "rk4", "dt": 2e-3}, True),
     "RK45-compiled": ({"solver": "RK45", "rtol": 1e-12, "atol": 1e-12}, True),
 }
 
@@ -102,22 +102,6 @@ def test_limited_integrator_starting_at_a_bound_holds_there(path):
     ev = events_of(res)
     assert [g for _, _, g in ev] == ["release", "lower"]
     np.testing.assert_allclose([t for t, _, _ in ev], [1.0, t_low], rtol=0, atol=TOL)
-
-
-@pytest.mark.parametrize("fast", [False, True], ids=["plain", "compiled"])
-def test_batches_with_events_equal_single_runs(fast):
-    cases = [(limited_diagram(), "i.upper", np.array([0.3, 0.5, 0.7, 0.9]), "i.y"),
-             (relay_diagram(), "relay.on_value", np.array([2.0, 3.0, -4.0]), "area.y")]
-    kw = {"solver": "RK45", "rtol": 1e-12, "atol": 1e-12, "log_dt": 0.01}
-    for d, param, values, sig in cases:
-        br = simulate_batch(d, 8.0, params={param: values}, fast=fast, **kw)
-        for j, v in enumerate(values):
-            single = bs.simulate(d, 8.0, params={param: v}, fast=fast, **kw)
-            np.testing.assert_array_equal(br[j][sig], single[sig])
-            assert [e[2] for e in events_of(br[j])] == [e[2] for e in events_of(single)]
-        first = br[1] if param == "i.upper" else br[0]
-        exact = limited_exact(first.t) if param == "i.upper" else relay_exact(first.t)[1]
-        assert np.max(np.abs(first[sig] - exact)) < TOL
 
 
 def test_plain_integrator_is_unchanged_and_bad_limits_are_refused():
@@ -261,3 +245,41 @@ def test_a_zeno_ball_ends_with_the_chattering_error(ball):
         bs.simulate(ball, 10.0, params={"rebound.k": 0.5}, solver="RK45", rtol=1e-10,
                     atol=1e-12, log_dt=0.01)
     assert "v" in str(info.value)
+
+
+# -- batches with events: each variant alone, as its single run ---------------------------
+RESETS = 0.5 / PI + 2.0 * np.arange(2)
+
+
+def reset_exact(t: np.ndarray, value: float) -> np.ndarray:
+    """The integrator of 1 from 0.25, reset to ``value`` at each rising edge (RESETS)."""
+    last = np.array([RESETS[ti >= RESETS].max() if np.any(ti >= RESETS) else np.nan
+                     for ti in t])
+    return np.where(np.isnan(last), 0.25 + t, value + t - np.nan_to_num(last))
+
+
+BATCH_CASES = {
+    "limited": (limited_diagram, "i.upper", [0.5, 0.3], "i.y", lambda t, v: limited_exact(t)),
+    "relay": (relay_diagram, "relay.on_value", [2.0, -4.0], "area.y",
+              lambda t, v: relay_exact(t)[1]),
+    "resettable": (lambda: resettable_diagram(False), "i.x0", [0.25, -1.0], "i.y",
+                   reset_exact),
+}
+
+
+@pytest.mark.parametrize("case", list(BATCH_CASES))
+@pytest.mark.parametrize("solver", ["rk4", "RK45"])
+@pytest.mark.parametrize("fast", [False, True], ids=["plain", "compiled"])
+def test_batches_with_events_equal_single_runs_and_the_closed_forms(fast, solver, case):
+    kw = {"solver": "rk4", "dt": 2e-3} if solver == "rk4" else {"solver": "RK45",
+                                                                "rtol": 1e-12, "atol": 1e-12}
+    make, param, values, sig, exact = BATCH_CASES[case]
+    d = make()
+    br = simulate_batch(d, 3.5, params={param: np.array(values)}, log_dt=0.01, fast=fast,
+                        **kw)
+    for j, v in enumerate(values):
+        single = bs.simulate(d, 3.5, params={param: v}, log_dt=0.01, fast=fast, **kw)
+        np.testing.assert_array_equal(br[j][sig], single[sig])
+        assert [e[2] for e in events_of(br[j])] == [e[2] for e in events_of(single)]
+        if j == 0:  # the first variant is the one with the closed form
+            assert np.max(np.abs(single[sig] - exact(single.t, v))) < TOL
