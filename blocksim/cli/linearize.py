@@ -20,8 +20,9 @@ def cmd_linearize(args: argparse.Namespace) -> int:
     model = spec.build(args.param_set, overrides)
     inputs, outputs = split_names(args.inputs or []), split_names(args.outputs or [])
     loops = split_names(getattr(args, "loop", None) or [])
+    opens = split_names(getattr(args, "open", None) or [])
     if not loops:
-        for flag in ("open", "bode", "nyquist"):
+        for flag in ("bode", "nyquist"):
             if getattr(args, flag, None):
                 raise UsageError(f"--{flag}: needs --loop SIGNAL (the point the loop is "
                                  "broken at)")
@@ -46,7 +47,7 @@ def cmd_linearize(args: argparse.Namespace) -> int:
         if not ports:
             raise UsageError("--inputs: the model has no input port to linearise about")
         probe = ports[:1]
-    sys_ = linearize(model, x, inputs=probe, outputs=outputs, t=t_op)
+    sys_ = linearize(model, x, inputs=probe, outputs=outputs, openings=opens, t=t_op)
     _print_matrices(args, spec.name, model, sys_, inputs, outputs, x, t_op, where)
     return EXIT_OK
 
@@ -105,8 +106,10 @@ def _print_matrices(args: argparse.Namespace, name: str, model, sys_, inputs: li
     A, B, C, D = (np.asarray(M, dtype=float) for M in (sys_.A, sys_.B, sys_.C, sys_.D))
     if not inputs:
         B, D = B[:, :0], D[:, :0]
+    opened = getattr(args, "open", None)
     print(f"{name}: linearised at {where}: {A.shape[0]} states, {B.shape[1]} inputs, "
-          f"{C.shape[0]} outputs")
+          f"{C.shape[0]} outputs" + (f" (open: {', '.join(split_names(opened))})"
+                                     if opened else ""))
     # Our own names: python-control rewrites dots in signal names.
     snames = list(model.state_names)
     inames = resolve_inputs(model, inputs).names

@@ -91,6 +91,18 @@ def test_servo_cli_prints_the_loop_and_margins(capsys, tmp_path):
     assert "gain margin   inf" in out and "delay margin" in out and "disk margin" in out
 
 
+def test_cli_matrices_with_an_opening(capsys):
+    from blocksim.cli.main import main
+
+    code = main(["linearize", str(SERVO), "--inputs", "sat.y", "--outputs", "motor.y",
+                 "--open", "err.y"])
+    out = capsys.readouterr().out
+    assert code == 0 and "(open: err.y)" in out
+    # The loop is cut: only the motor's own poles (0, -2) and the logged integral's (0).
+    poles = out.split("poles:")[1]
+    assert "-2" in poles and "2.82843" not in poles
+
+
 def test_cli_bode_figure(capsys, tmp_path):
     from blocksim.cli.main import main
 
