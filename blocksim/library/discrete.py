@@ -301,9 +301,11 @@ class RateTransition(Block):
     Ts_out``): a zero-order hold, each fast hit sees the slow signal's current held value.
     Fast to slow (``Ts_in < Ts_out``): a sample, each slow hit takes the fast signal's value at
     that hit (after the fast block's own outputs of the same hit, in schedule order). The
-    periods must be integer multiples of each other (refused otherwise). The declared input
-    rate (``Ts_in``, ``offset_in``) documents the connection; it is not compared with the
-    rate of the block driving ``u``. Ports ``u``, ``y`` of ``shape``.
+    periods must be integer multiples of each other (refused otherwise). When the model is
+    built, a discrete block (or sampled subsystem) driving ``u`` directly must run at the
+    declared input rate ``Ts_in``/``offset_in``, else the build is refused naming both
+    (``blocksim.library.rates``); a continuous driver is sampled. Ports ``u``, ``y`` of
+    ``shape``.
     """
 
     scalar_kernel = True

@@ -293,7 +293,7 @@ def test_rate_transition_samples_fast_to_slow_and_holds_slow_to_fast():
     d.add("fast", ZeroOrderHold(0.01))
     d.add("down", RateTransition(0.01, 0.05, offset_out=0.005))
     d.add("slow", UnitDelay(0.05, offset=0.005))
-    d.add("up", RateTransition(0.05, 0.01))
+    d.add("up", RateTransition(0.05, 0.01, offset_in=0.005))
     d.connect("clock.y", "fast.u")
     d.connect("fast.y", "down.u")
     d.connect("down.y", "slow.u")
@@ -317,3 +317,34 @@ def test_rate_transition_samples_fast_to_slow_and_holds_slow_to_fast():
 def test_rate_transition_refuses_periods_that_are_not_multiples():
     with pytest.raises(DiagramError, match="integer multiples"):
         RateTransition(0.01, 0.015)
+
+
+def test_a_rate_transition_driven_at_another_rate_is_refused_at_build():
+    d = bs.Diagram("mismatch")
+    d.add("clock", bs.library.Clock())
+    d.add("fast", ZeroOrderHold(0.02))
+    d.add("down", RateTransition(0.01, 0.05))
+    d.connect("clock.y", "fast.u")
+    d.connect("fast.y", "down.u")
+    with pytest.raises(DiagramError, match=r"'down' \(RateTransition\) declares its input at "
+                                           r"discrete \(period 0.01 s.*'fast.y' drives it at "
+                                           r"discrete \(period 0.02 s"):
+        bs.compile_diagram(d)
+    # a continuous driver is sampled (a hold): accepted
+    ok = bs.Diagram("continuous_in")
+    ok.add("clock", bs.library.Clock())
+    ok.add("down", RateTransition(0.01, 0.05))
+    ok.connect("clock.y", "down.u")
+    res = bs.simulate(ok, 0.2, solver="rk4", dt=0.01, log_dt=0.05)
+    np.testing.assert_allclose(res["down.y"], res.t, rtol=0, atol=1e-12)
+
+
+def test_a_file_with_a_mismatched_rate_transition_is_bad_input(tmp_path, capsys):
+    from blocksim import cli
+
+    text = (ROOT / "diagrams" / "examples" / "two_rate.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('Ts_in = "${Ts_fast}"', "Ts_in = 0.025"))
+    assert cli.main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "'rt' (RateTransition)" in err and "'sensor.y'" in err
