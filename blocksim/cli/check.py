@@ -27,7 +27,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def rate_lines(model: Any) -> list[str]:
     """Each block's rate, one line per rate: ``  discrete (period 0.01 s, offset 0 s):
-    sensor, ...``; a diagram without sample times: ``  rates: every block continuous``."""
+    sensor, ...``; nothing for a diagram without sample times (every block continuous: the
+    summary line stays the whole output)."""
     lay = model.layout
     groups: dict[str, list[str]] = {}
     for li, name in enumerate(lay.leaves):
@@ -38,7 +39,7 @@ def rate_lines(model: Any) -> list[str]:
             rate += f", sampled subsystem '{lay.leaf_group[li]}'"
         groups.setdefault(rate, []).append(name)
     if list(groups) in ([], ["continuous"]):
-        return ["  rates: every block continuous"]
+        return []
     return [f"  {rate}: {', '.join(names)}" for rate, names in groups.items()]
 
 
