@@ -1,0 +1,69 @@
+"""The tools on sampled diagrams: ``blocksim check`` names each block's rate, ``blocksim
+graph`` colours blocks by rate."""
+
+from __future__ import annotations
+
+import blocksim as bs
+from blocksim.cli.check import rate_lines
+from blocksim.drawing.dot import to_dot
+from blocksim.drawing.layout import COLORS, RATE_COLORS, rate_colors
+from blocksim.model.block import Block
+from blocksim.model.ports import Port
+from blocksim.model.sample import discrete
+
+
+class Hold(Block):
+    def __init__(self, Ts: float, offset: float = 0.0):
+        super().__init__(inputs={"u": Port()}, outputs={"y": Port()})
+        self.sample_time = discrete(Ts, offset)
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return (u[0],)
+
+
+class Lag(Block):
+    def __init__(self):
+        super().__init__(inputs={"u": Port()}, outputs={"y": Port(reads=())}, n_states=1)
+
+    @staticmethod
+    def outputs(t, x, u, p):
+        return (x[0],)
+
+    @staticmethod
+    def derivatives(t, x, u, p):
+        return (u[0] - x[0],)
+
+
+def diagram() -> bs.Diagram:
+    d = bs.Diagram("rates")
+    d.add("plant", Lag())
+    d.add("fast", Hold(0.01))
+    d.add("slow", Hold(0.05, 0.005))
+    d.connect("plant.y", "fast.u")
+    d.connect("fast.y", "slow.u")
+    d.connect("slow.y", "plant.u")
+    return d
+
+
+def test_check_lists_each_blocks_rate():
+    assert rate_lines(diagram().build()) == [
+        "  continuous: plant",
+        "  discrete (period 0.01 s, offset 0 s): fast",
+        "  discrete (period 0.05 s, offset 0.005 s): slow"]
+    d = bs.Diagram("cont")
+    d.add("plant", Lag())
+    d.add("h", Hold(0.1))
+    d.blocks.pop("h")
+    d.expose_input("u", "plant.u")
+    assert rate_lines(d.build()) == []  # a continuous diagram: the summary line only
+
+
+def test_graph_colours_blocks_by_rate():
+    d = diagram()
+    assert rate_colors(d) == {(0.01, 0.0): RATE_COLORS[0], (0.05, 0.005): RATE_COLORS[1]}
+    dot = to_dot(d)
+    line = {n: ln for ln in dot.splitlines() for n in ("plant", "fast", "slow")
+            if ln.strip().startswith(f'"{n}"')}
+    assert RATE_COLORS[0] in line["fast"] and RATE_COLORS[1] in line["slow"]
+    assert COLORS["stateful"] in line["plant"]
