@@ -64,6 +64,6 @@ def test_graph_colours_blocks_by_rate():
     assert rate_colors(d) == {(0.01, 0.0): RATE_COLORS[0], (0.05, 0.005): RATE_COLORS[1]}
     dot = to_dot(d)
     line = {n: ln for ln in dot.splitlines() for n in ("plant", "fast", "slow")
-            if ln.strip().startswith(f'"{n}"')}
+            if ln.strip().startswith(f"\"{n}\"") and "fillcolor" in ln}
     assert RATE_COLORS[0] in line["fast"] and RATE_COLORS[1] in line["slow"]
     assert COLORS["stateful"] in line["plant"]
