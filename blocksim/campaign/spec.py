@@ -328,7 +328,12 @@ class Campaign:
             raise self.error(f"diagram file {self.diagram!r} is outside this file's folder "
                              f"(it resolves to {real}); pass --allow-path DIR to allow it",
                              ("campaign",), "diagram")
-        if not dpath.is_file():
+        try:
+            found = dpath.is_file()
+        except OSError as e:  # a name too long for the file system, say
+            raise self.error(f"diagram file cannot be read: {e.strerror}", ("campaign",),
+                             "diagram") from None
+        if not found:
             near = ""
             if dpath.parent.is_dir():
                 near = suggest(dpath.name, [q.name for q in dpath.parent.glob("*.toml")])

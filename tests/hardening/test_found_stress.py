@@ -66,3 +66,16 @@ def test_a_linspace_too_large_is_refused_before_it_is_made(tmp_path, monkeypatch
     assert code == 2, err
     assert "Traceback" not in err and words in err
     assert "camp.toml: [sets.grid.vary] (line 7): 'kp.k'" in err
+
+
+def test_a_diagram_name_too_long_for_the_file_system_names_the_campaign(tmp_path, monkeypatch,
+                                                                        capsys):
+    monkeypatch.chdir(tmp_path)
+    text = CAMPAIGN.format(hi="12.0", n="3").replace('"servo.toml"', '"' + "x" * 100_000 + '"')
+    camp = write(tmp_path, "camp.toml", text)
+    code = main(["sweep", str(camp), "--out", "o", "--workers", "0", "--no-plots",
+                 "--progress", "never", "--limit", "2"])
+    err = capsys.readouterr().err
+    assert code == 2, err[:300]
+    assert "camp.toml: [campaign] (line 3): diagram file cannot be read: File name too long" \
+        in err
