@@ -71,7 +71,8 @@ def test_a_linspace_too_large_is_refused_before_it_is_made(tmp_path, monkeypatch
 def test_a_diagram_name_too_long_for_the_file_system_names_the_campaign(tmp_path, monkeypatch,
                                                                         capsys):
     monkeypatch.chdir(tmp_path)
-    text = CAMPAIGN.format(hi="12.0", n="3").replace('"servo.toml"', '"' + "x" * 100_000 + '"')
+    text = (CAMPAIGN.format(hi="12.0", n="3").replace('"servo.toml"', '"' + "x" * 100_000 + '"')
+            + '\n[metrics]\ny_end = { fn = "final", signal = "motor.y" }\n')
     camp = write(tmp_path, "camp.toml", text)
     code = main(["sweep", str(camp), "--out", "o", "--workers", "0", "--no-plots",
                  "--progress", "never", "--limit", "2"])
