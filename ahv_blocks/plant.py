@@ -43,7 +43,7 @@ from .layouts import (
     UNCERTAINTY_OFF,
     UNCERTAINTY_ON,
 )
-from .small_linalg import solve_small_array
+from .small_linalg import matvec_small_array, solve_small_array
 
 DISTURBANCE_MODES = {"none": MODE_NONE, "channel": MODE_CHANNEL, "additive": MODE_ADDITIVE}
 INITIAL_MODES = ("trim", "table1")
@@ -90,13 +90,14 @@ def _true_params_array(u: Any, p: Any) -> Any:
 
 
 #: The compiled aliases of the blocks here (:attr:`blocksim.Block.compiled_aliases`): the
-#: generated equations re-bound to :mod:`math`, :func:`as_floats`, :func:`true_params` and
-#: the list-based solve stand for their numba-compatible originals (array versions: the
-#: same arithmetic); the generated equations and the solve are compiled once per machine
+#: generated equations re-bound to :mod:`math`, :func:`as_floats`, :func:`true_params`, the
+#: list-based solve and product stand for their numba-compatible originals (array versions:
+#: the same arithmetic); the generated equations and the solve are compiled once per machine
 #: (:mod:`ahv_blocks.compiled_kernels`).
 COMPILED_ALIASES = K.COMPILED_ALIASES.merged(
-    {as_floats: _as_array, true_params: _true_params_array, M.solve_small: solve_small_array},
-    cached=[solve_small_array])
+    {as_floats: _as_array, true_params: _true_params_array, M.solve_small: solve_small_array,
+     M.matvec_small: matvec_small_array},
+    cached=[solve_small_array, matvec_small_array])
 
 
 def resolve_params(params: Any) -> M.AHVParams:

@@ -105,3 +105,17 @@ def matvec_small(a: Sequence[float], v: Sequence[float]) -> list[float]:
         out[i] = s
     return out
 
+
+
+def matvec_small_array(a: Sequence[float], v: Sequence[float]) -> np.ndarray:
+    """:func:`matvec_small` into an array, for the compiled path (its compiled alias): the
+    same sums in the same order (numba builds ``[0.0] * n`` as a list, which also compiles
+    slowly)."""
+    n = len(v)
+    out = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += a[i * n + j] * v[j]
+        out[i] = s
+    return out
