@@ -7,16 +7,16 @@ signals exist, traces name signals, criteria name metrics, and ``[report]`` name
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from blocksim.campaign.execute import REDUCTIONS, Criterion, MetricSpec, TraceSpec
 from blocksim.campaign.metrics import get_metric
-from blocksim.campaign.schema import is_number
+from blocksim.campaign.schema import is_finite_number, is_number
 from blocksim.errors import DiagramError, suggest
 from blocksim.files.document import FileContext
+from blocksim.run.settings import MAX_SAMPLES
 
 
 @dataclass(frozen=True)
@@ -78,9 +78,12 @@ def resolve_traces(ctx: FileContext, table: Mapping[str, dict[str, Any]], model:
             raise ctx.error(f"trace {name!r}: minus must be a signal name or a number",
                              path, name)
         width = t.get("window", 1.0)
-        if not (is_number(width) and math.isfinite(width) and width > 0):
+        if not (is_finite_number(width) and width > 0):
             raise ctx.error(f"trace {name!r}: window must be a positive width in s", path,
                              name)
+        if (t1 - t0) / width > MAX_SAMPLES:  # each window is a value of every case
+            raise ctx.error(f"trace {name!r}: a window of {width!r} s over {t1 - t0:g} s gives "
+                            f"more than {MAX_SAMPLES:.0e} windows (MAX_SAMPLES)", path, name)
         reduce = t.get("reduce", "max_abs")
         if reduce not in REDUCTIONS:
             raise ctx.error(f"trace {name!r}: reduce must be one of "

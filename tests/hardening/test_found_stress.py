@@ -80,3 +80,38 @@ def test_a_diagram_name_too_long_for_the_file_system_names_the_campaign(tmp_path
     assert code == 2, err[:300]
     assert "camp.toml: [campaign] (line 3): diagram file cannot be read: File name too long" \
         in err
+
+
+TRACES = """\
+[campaign]
+name = "tr"
+diagram = "servo.toml"
+t_end = 2.0
+
+[sets.grid]
+[sets.grid.vary]
+"kp.k" = {{ grid = [1.0, 2.0] }}
+
+[metrics]
+y_end = {{ fn = "final", signal = "motor.y" }}
+
+[traces]
+err = {{ signal = "err.y", window = {w} }}
+"""
+
+
+@pytest.mark.parametrize(("w", "words"), [
+    ("5e-324", "a window of 5e-324 s over 2 s gives more than 1e+06 windows (MAX_SAMPLES)"),
+    ("1" + "0" * 400, "window must be a positive width in s"),
+])
+def test_a_trace_window_too_small_or_too_large_is_refused(tmp_path, monkeypatch, capsys, w,
+                                                          words):
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(DIAGRAMS / "example_servo.toml", tmp_path / "servo.toml")
+    camp = write(tmp_path, "camp.toml", TRACES.format(w=w))
+    code = main(["sweep", str(camp), "--out", "o", "--workers", "0", "--no-plots",
+                 "--progress", "never", "--limit", "2"])
+    err = capsys.readouterr().err
+    assert code == 2, err[:300]
+    assert "Traceback" not in err
+    assert f"camp.toml: [traces] (line 14): trace 'err': {words}" in err
