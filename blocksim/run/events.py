@@ -34,7 +34,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blocksim.errors import SimulationError
-from blocksim.run.solvers import NonFinite, SolverFailure, Trajectory, apply_hit
+from blocksim.run.solvers import (
+    KernelFault,
+    NonFinite,
+    SolverFailure,
+    Trajectory,
+    apply_hit,
+    budget_failure,
+)
 
 if TYPE_CHECKING:
     from blocksim.plan import ExecutionPlan
@@ -92,9 +99,10 @@ class EventState:
         return g
 
     def _sides(self, g: np.ndarray) -> None:
+        # in place: the compiled fixed-step loop shares these arrays
         rel = g - self.level
         s = np.sign(rel)
-        self.side = np.where(s != 0, s, self.side)
+        self.side[:] = np.where(s != 0, s, self.side)
         back = (self.level != 0) & (self.side * g > 0)  # left the re-arm level's zone
         self.level[back] = 0.0
 
@@ -276,6 +284,10 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                 k += 1
             ev.after_step(g_new)
             g_prev = g_new
+            stop = budget_failure(settings.solver, settings, traj.n_rhs + int(solver.nfev), t_new,
+                                  float(solver.step_size or 0.0), solver.status == "running", x_new)
+            if stop is not None:  # the evaluation budget and the smallest step
+                raise stop
         del g_prev
         traj.n_rhs += int(solver.nfev)
         X = solver.y.copy()
@@ -311,6 +323,43 @@ def _hermite(t0: float, x0: np.ndarray, f0: np.ndarray, t1: float, x1: np.ndarra
     return at
 
 
+def _finish_step(fns: Any, ev: EventState, method: str, t: float, t_end: float, t_hi: float,
+                 X: np.ndarray, first: tuple[np.ndarray, np.ndarray] | None,
+                 traj: Trajectory, log: Callable) -> tuple[np.ndarray, bool]:
+    """Integrate ``[t, t_end]`` (one grid step) from ``X`` with events: ``first`` is the
+    already taken whole step (its end state and ``f(t, X)``), if any. Returns the state at
+    ``t_end`` and whether a terminal guard ended the run (then at the event's time)."""
+    stages = 4 if method == "rk4" else 1
+    rhs_into = fns.rhs_into
+    while True:
+        if first is not None:
+            x_new, f0 = first
+            first = None
+        else:
+            x_new, f0 = _rk_step(rhs_into, method, t, X, t_end - t, t_hi)
+            traj.n_rhs += stages
+            if not np.isfinite(x_new).all():
+                raise NonFinite(t, X.copy(), t)
+        g_new = ev.values(t_end, x_new)
+        idx = ev.crossed(g_new)
+        if not idx.size:
+            ev.after_step(g_new)
+            return x_new, False
+        f1 = rhs_into(t_end, x_new, np.empty(X.size)).copy()
+        interp = _hermite(t, X, f0, t_end, x_new, f1)
+        t_ev, fired = ev.earliest(idx, lambda s, _i=interp: ev.values(s, _i(s)), t, t_end)
+        if t_ev > t:
+            X, _ = _rk_step(rhs_into, method, t, X, t_ev - t, t_ev)
+            traj.n_rhs += stages
+        if ev.fire(t_ev, X, fired):
+            log(t_ev, X)
+            return X, True
+        ev.start(t_ev, X)
+        t = t_ev
+        if t >= t_end:
+            return X, False
+
+
 def integrate_events_fixed(fns: Any, ev: EventState, x0: np.ndarray, times: RunTimes,
                            settings: RunSettings, keep: np.ndarray | None,
                            traj: Trajectory, hit: Callable | None = None) -> Trajectory:
@@ -321,10 +370,7 @@ def integrate_events_fixed(fns: Any, ev: EventState, x0: np.ndarray, times: RunT
 
     grid, log_mask, t_hi_of = times.fixed_grid(settings.dt)
     rows = nearest_rows(grid, times.hits) if hit is not None else None
-    method = settings.solver
-    stages = 4 if method == "rk4" else 1
     log = _logger(fns.outputs, keep, traj)
-    rhs_into = fns.rhs_into
     X = np.array(x0, dtype=float)
     ev.start(float(grid[0]), X)
     for i in range(len(grid) - 1):
@@ -334,36 +380,93 @@ def integrate_events_fixed(fns: Any, ev: EventState, x0: np.ndarray, times: RunT
             ev.start(t, X)
         if log_mask[i]:
             log(t, X)
-        t_hi = float(t_hi_of[i])
-        while True:
-            h = t_end - t
-            x_new, f0 = _rk_step(rhs_into, method, t, X, h, t_hi)
-            traj.n_rhs += stages
-            if not np.isfinite(x_new).all():
-                raise NonFinite(t, X.copy(), t)
-            g_new = ev.values(t_end, x_new)
-            idx = ev.crossed(g_new)
-            if not idx.size:
-                ev.after_step(g_new)
-                X = x_new
-                break
-            f1 = rhs_into(t_end, x_new, np.empty(X.size)).copy()
-            interp = _hermite(t, X, f0, t_end, x_new, f1)
-            t_ev, fired = ev.earliest(idx, lambda s, _i=interp: ev.values(s, _i(s)), t, t_end)
-            if t_ev > t:
-                X, _ = _rk_step(rhs_into, method, t, X, t_ev - t, t_ev)
-                traj.n_rhs += stages
-            if ev.fire(t_ev, X, fired):
-                log(t_ev, X)
-                return traj
-            ev.start(t_ev, X)
-            t = t_ev
-            if t >= t_end:
-                break
+        X, terminal = _finish_step(fns, ev, settings.solver, t, t_end, float(t_hi_of[i]), X,
+                                   None, traj, log)
+        if terminal:
+            return traj
         traj.n_steps += 1
     t_end = float(grid[-1])
     if rows is not None and rows[-1] >= 0:
         apply_hit(hit, t_end, X, times.due[rows[-1]])
+    log(t_end, X)
+    return traj
+
+
+def integrate_events_compiled(run: Any, ev: EventState, x0: np.ndarray, times: RunTimes,
+                              settings: RunSettings, keep: np.ndarray | None,
+                              traj: Trajectory) -> Trajectory:
+    """:func:`integrate_events_fixed` on the compiled fixed-step loop (``run``: a
+    :class:`~blocksim.backends.numba.run.FastRun`): the loop checks the guards after every
+    step and returns at a crossing; the event is located and the step finished here, then
+    the loop resumes at the next grid step."""
+    from blocksim.run.hits import nearest_rows
+
+    grid, log_mask, t_hi_of = times.fixed_grid(settings.dt)
+    grid = np.ascontiguousarray(grid, dtype=np.float64)
+    loop = run.plan.prepare_loop()
+    n, nsteps = run.n_states, len(grid) - 1
+    X = np.array(x0, dtype=np.float64)
+    mask = np.ascontiguousarray(log_mask[:nsteps], dtype=np.bool_)
+    kidx = (np.arange(run.n_outputs, dtype=np.int64) if keep is None
+            else np.ascontiguousarray(keep, dtype=np.int64))
+    n_log = int(mask.sum())
+    TLOG, XLOG, YLOG = np.empty(n_log), np.empty((n_log, n)), np.empty((n_log, kidx.size))
+    K = np.empty((5, n))
+    ST = np.zeros(3, dtype=np.int64)
+    rows = nearest_rows(grid, times.hits) if run.hit is not None else None
+    extra = ((rows, np.ascontiguousarray(times.due, dtype=np.int64))
+             if rows is not None else ())
+    G = np.zeros(ev.n)
+    dirs = np.ascontiguousarray(ev.direction, dtype=np.float64)
+    log = _logger(run.outputs, keep, traj)
+    stages = 4 if settings.solver == "rk4" else 1
+    flushed = 0
+
+    def flush() -> None:
+        nonlocal flushed
+        j = int(ST[1])
+        traj.t.extend(TLOG[flushed:j].tolist())
+        traj.X.extend(XLOG[flushed:j].copy())
+        traj.Y.extend(YLOG[flushed:j].copy())
+        flushed = j
+
+    ev.start(float(grid[0]), X)
+    i0 = 0
+    try:
+        while i0 < nsteps:
+            try:
+                status = int(loop(grid, t_hi_of, mask, i0, nsteps, settings.solver == "rk4",
+                                  X, run.P, run.W, K, kidx, TLOG, XLOG, YLOG, ST, *extra,
+                                  ev.side, ev.level, dirs, G))
+            except Exception as exc:  # a block function raised inside the loop
+                t = float(grid[int(ST[0])])
+                raise KernelFault(t, K[4].copy() if ST[2] else X.copy(), exc) from exc
+            i = int(ST[0])
+            traj.n_rhs += (i - i0 + (status == 4)) * stages
+            traj.n_steps += i - i0 + (status == 4)
+            if status == 0:
+                break
+            flush()
+            t = float(grid[i])
+            if status == 4:  # a crossing in step i: locate it, finish the step here
+                X_end, terminal = _finish_step(run, ev, settings.solver, t, float(grid[i + 1]),
+                                               float(t_hi_of[i]), K[4].copy(),
+                                               (X.copy(), K[0].copy()), traj, log)
+                if terminal:
+                    return traj
+                X[:] = X_end
+                i0 = i + 1
+                continue
+            if status == 3:
+                raise NonFinite(t, K[4].copy(), t, due=times.due[rows[i]])
+            if status == 1:
+                raise NonFinite(t, X.copy(), float(grid[i - 1]) if i else t)
+            raise NonFinite(t, K[4].copy(), t, X.copy())
+    finally:
+        flush()
+    t_end = float(grid[-1])
+    if rows is not None and rows[-1] >= 0:
+        apply_hit(run.hit, t_end, X, times.due[rows[-1]])
     log(t_end, X)
     return traj
 
@@ -375,6 +478,8 @@ def run_with_events(plan: ExecutionPlan, fns: Any, P: np.ndarray, x0: np.ndarray
     ``rhs``, ``rhs_into``, ``outputs``, ``guards``); the events go to ``traj.events``."""
     ev = EventState(plan, P, settings, fns.outputs, fns.guards, fns.rhs)
     traj.events = ev.events
+    if settings.fixed_step and hasattr(fns, "integrate_rk45"):  # the compiled path
+        return integrate_events_compiled(fns, ev, x0, times, settings, keep, traj)
     if settings.fixed_step:
         return integrate_events_fixed(fns, ev, x0, times, settings, keep, traj, hit)
     return integrate_events_adaptive(fns, ev, x0, times, settings, keep, traj, hit)
@@ -404,5 +509,6 @@ def write_events_csv(path: Any, events: list[tuple[float, str, str]]) -> None:
 
 
 __all__ = ["BRENTQ_RTOL", "MAX_STEP_FRACTION", "Chattering", "EventState", "chattering_error",
-           "integrate_events_adaptive", "integrate_events_fixed", "run_with_events",
+           "integrate_events_adaptive", "integrate_events_compiled", "integrate_events_fixed",
+           "run_with_events",
            "write_events_csv"]

@@ -76,10 +76,10 @@ def choose_path(model: CompiledModel, fast: Any, solver: str) -> tuple[Any, dict
         return None, {"used": False, "reason": why}
     try:
         plan = model.fast_plan()
-        if model.plan.n_guards:
-            pass  # events: the Python-stepped loops on the compiled rhs, outputs and guards
-        elif solver in FIXED_STEP:
+        if solver in FIXED_STEP:
             plan.prepare_loop()
+        elif model.plan.n_guards:
+            pass  # events, adaptive: scipy's stepped solver on the compiled functions
         elif solver == "RK45":
             plan.prepare_rk45()  # compiled RK45 loop: compile now, not inside the run's time
         else:

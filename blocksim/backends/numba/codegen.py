@@ -62,6 +62,15 @@ SIG_INTEGRATE = ("int64(float64[::1], float64[::1], boolean[::1], int64, int64, 
 #: The fixed-step loop of a plan with sample rates: also the hit row of every grid point
 #: (-1: none) and the due flags of every hit (blocksim.run.hits).
 SIG_INTEGRATE_HYBRID = SIG_INTEGRATE[:-1] + ", int64[::1], int64[:, ::1])"
+#: ... and of a plan with guards: each guard's side and level (updated in place), direction,
+#: and a buffer for the guards' values (blocksim.run.events).
+GUARD_ARGS = ", float64[::1], float64[::1], float64[::1], float64[::1])"
+
+
+def loop_signature(hybrid: bool, guards: bool) -> str:
+    """The fixed-step loop's signature for a plan with or without rates and guards."""
+    sig = SIG_INTEGRATE_HYBRID if hybrid else SIG_INTEGRATE
+    return sig[:-1] + GUARD_ARGS if guards else sig
 
 
 @dataclass
@@ -330,6 +339,7 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                  hit_items)
         loop = hybrid_loop(_LOOP)
     if plan.n_guards:
+        loop = guard_loop(loop, plan.hybrid)
         function("guards", SIG_GUARDS, "t, X, P, W, G",
                  "Every output into W[:NY], then the guards into G.",
                  [(per_call[k], steps[k].leaf) for k in range(len(steps))] + guard_items)
@@ -395,6 +405,43 @@ def hybrid_loop(loop: str) -> str:
             "                    return 3\n")
     assert anchor in out
     return out.replace(anchor, anchor + body, 1)
+
+
+_SIDES = ("{i}for q in range(G.shape[0]):\n"
+          "{i}    rel = G[q] - LEVEL[q]\n"
+          "{i}    if rel > 0.0:\n"
+          "{i}        SIDE[q] = 1.0\n"
+          "{i}    elif rel < 0.0:\n"
+          "{i}        SIDE[q] = -1.0\n"
+          "{i}    if LEVEL[q] != 0.0 and SIDE[q] * G[q] > 0.0:\n"
+          "{i}        LEVEL[q] = 0.0\n")
+
+
+def guard_loop(loop: str, hybrid: bool) -> str:
+    """The fixed-step loop checking the guards after every step (blocksim.run.events): it
+    returns 4 at a crossing in a guard's direction after step ``ST[0]`` (the step's start
+    state in ``K[4]``, ``f`` there in ``K[0]``, its end in ``X``), for Python to locate the
+    event; otherwise it updates the guards' sides, as after a hit."""
+    tail = "YLOG, ST, HR, DUE):" if hybrid else "YLOG, ST):"
+    assert tail in loop
+    out = loop.replace(tail, tail[:-2] + ", SIDE, LEVEL, DIRS, G):", 1)
+    if hybrid:
+        anchor = "            ST[2] = 0\n"
+        assert anchor in out
+        out = out.replace(anchor, anchor + "            guards(t, X, P, W, G)\n"
+                          + _SIDES.format(i="            "), 1)
+    anchor = ("            if not math.isfinite(X[m]):\n"
+              "                return 2\n    ST[0] = i1\n")
+    assert anchor in out
+    check = ("        guards(grid[i + 1], X, P, W, G)\n"
+             "        for q in range(G.shape[0]):\n"
+             "            s = SIDE[q]\n"
+             "            if s != 0.0 and s * (G[q] - LEVEL[q]) <= 0.0 and (\n"
+             "                    DIRS[q] == 0.0 or DIRS[q] == -s):\n"
+             "                ST[0] = i\n"
+             "                return 4\n" + _SIDES.format(i="        "))
+    head = anchor[:-len("    ST[0] = i1\n")]
+    return out.replace(anchor, head + check + "    ST[0] = i1\n", 1)
 
 
 def _contiguous(idx: np.ndarray) -> bool:

@@ -11,13 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blocksim.backends.numba import cache
-from blocksim.backends.numba.codegen import (
-    SIG_INTEGRATE,
-    SIG_INTEGRATE_HYBRID,
-    SIG_RHS_FINITE,
-    Generated,
-    generate,
-)
+from blocksim.backends.numba.codegen import SIG_RHS_FINITE, Generated, generate, loop_signature
 from blocksim.backends.numba.convert import Converter
 from blocksim.backends.numba.intrinsics import view
 from blocksim.backends.numba.rk45 import SIG_RK45
@@ -259,7 +253,7 @@ class FastPlan:
         Raises:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
-        sig = SIG_INTEGRATE_HYBRID if self.plan.hybrid else SIG_INTEGRATE
+        sig = loop_signature(self.plan.hybrid, bool(self.plan.n_guards))
         return self._prepare("integrate", sig, "fixed-step loop")
 
     def prepare_rk45(self) -> Any:
