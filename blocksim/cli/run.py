@@ -19,11 +19,14 @@ import numpy as np
 
 from blocksim.cli.common import EXIT_OK, EXIT_SIM, UsageError, load_spec, overrides_of
 from blocksim.cli.progress import ProgressBar, progress_factory
-from blocksim.errors import SimulationError
+from blocksim.errors import DiagramError, SimulationError
+from blocksim.files.errors import DiagramFileError
+from blocksim.run.events import write_events_csv
 from blocksim.run.outputs import OutputFolder, safe_path_component
 
 #: The files ``blocksim run`` writes into its folder (replaced or dropped by the next run).
-RUN_FILES = ("result.npz", "signals.csv", "summary.json", "failed.npz", "failed.json")
+RUN_FILES = ("result.npz", "signals.csv", "summary.json", "failed.npz", "failed.json",
+             "events.csv")
 FAILURE_FILES = ("failed.npz", "failed.json")
 
 
@@ -146,6 +149,14 @@ def _run_command(args: argparse.Namespace) -> int:
         try:
             code = entry.fn(spec, out_dir, overrides=overrides, param_set=args.param_set,
                             t_end=args.t_end, progress=progress)
+        except DiagramError as e:
+            # The runner found the diagram unfit (a block or parameter it needs is missing):
+            # bad input at the [run] runner line, unless the error already names a file.
+            if isinstance(e, DiagramFileError):
+                raise
+            raise spec.context.wrap(DiagramError(
+                f"the scenario runner '{entry.name}' cannot run this diagram: {e}"),
+                ("run",), "runner") from None
         finally:
             if bar_holder:
                 bar_holder[0].close()
@@ -190,8 +201,12 @@ def _run_command(args: argparse.Namespace) -> int:
         # A good run replaces the previous set whole: stale failure files are dropped.
         result.save(out.path / "result.npz")
         result.to_csv(out.path / "signals.csv")
+        if result.events:  # one row per zero-crossing event: t, block, guard
+            write_events_csv(out.path / "events.csv", result.events)
         json_writer(summary)(out.path / "summary.json")
     placed = [out_dir / n for n in ("result.npz", "signals.csv", "summary.json")]
+    if result.events:
+        placed.append(out_dir / "events.csv")
     _print_run_summary(spec, result, settings, placed)
     return EXIT_OK
 

@@ -8,7 +8,12 @@
   second on the plain path with either value); the time was the first compilation of the
   fast path (the generated module and the RK45 loop). These guard the value's part.
 
-The evaluation budget (``max_rhs``) and the unfit runner are in ``test_budget.py``.
+* ``[run] runner = "ahv.main_job"`` on a diagram without the AHV blocks said
+  ``pi_loop: unknown parameter 'V_cmd.final'``: the message now names the file and the
+  ``[run] runner`` line (exit 2), and the AHV runner says which parameters it needs before
+  it starts its figure workers.
+
+The evaluation budget (``max_rhs``) is in ``test_budget.py``.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import numpy as np
 import pytest
 
 import blocksim as bs
+from blocksim.cli import main
 from blocksim.expr import power
 from blocksim.library import Clock, Expression, Integrator
 
@@ -31,6 +37,11 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
     p = tmp_path / name
     p.write_text(text)
     return p
+
+
+def run_cli(capsys, *args: str) -> tuple[int, str]:
+    code = main(["run", *args, "--progress", "never"])
+    return code, capsys.readouterr().err
 
 
 # -- the power of a negative base ----------------------------------------------------------------
@@ -104,3 +115,19 @@ def test_a_huge_prefilter_time_constant_is_an_ordinary_run(tmp_path, old, new):
     r = bs.simulate(spec.build(), 10.0, fast=False, **spec.solver_settings().simulate_kwargs())
     assert r.meta["status"] == "ok" and r.meta["n_rhs"] < 2000
     assert np.isfinite(r.X).all()
+
+
+# -- a runner that cannot run the diagram ---------------------------------------------------------
+def test_a_runner_unfit_for_the_diagram_names_the_file_and_line(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("ahv_blocks")
+    monkeypatch.chdir(tmp_path)
+    shutil.copytree(DIAGRAMS / "lib", tmp_path / "lib")
+    text = (DIAGRAMS / "example_sub.toml").read_text() + '\n[run]\nrunner = "ahv.main_job"\n'
+    f = write(tmp_path, "sub.toml", text)
+    line = text.splitlines().index('runner = "ahv.main_job"') + 1
+    code, err = run_cli(capsys, str(f), "--out", "D", "--t-end", "0.05", "--no-fast")
+    assert code == 2, err
+    assert "Traceback" not in err
+    assert f"sub.toml: [run] (line {line}): the scenario runner 'ahv.main_job' cannot run " \
+           "this diagram: pi_loop: the AHV scenario needs the parameters V_cmd.final" in err
+    assert not (tmp_path / "D" / "summary.json").exists()
