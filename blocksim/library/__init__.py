@@ -1,6 +1,7 @@
 """Generic block library: sources and signals, math, nonlinearities, tables, continuous, LTI,
 control, routing, user code."""
 
+from blocksim.library.backlash import Backlash
 from blocksim.library.continuous import Integrator, LimitedIntegrator
 from blocksim.library.control import PID, Actuator
 from blocksim.library.discrete import (
@@ -28,6 +29,7 @@ from blocksim.library.nonlinear import (
     Sign,
 )
 from blocksim.library.routing import Demux, Mux
+from blocksim.library.sensor import Sensor
 from blocksim.library.signals import Chirp, FromFile, PiecewiseLinear, Pulse, Ramp, Sine, Square
 from blocksim.library.sources import Clock, Constant, Step
 from blocksim.library.tables import LookupTable1D, LookupTable2D, LookupTableND
@@ -41,13 +43,13 @@ FILE_BLOCKS = (Constant, Step, Clock, Sine, Pulse, Square, Ramp, Chirp, Piecewis
                # hybrid time: discrete blocks, event-based blocks, sampled noise
                ZeroOrderHold, UnitDelay, DiscreteStateSpace, DiscreteTransferFunction,
                DiscreteIntegrator, DiscretePID, RateTransition, LimitedIntegrator, Relay,
-               Switch, BandLimitedWhiteNoise)
+               Switch, Backlash, BandLimitedWhiteNoise, Sensor)
 
-__all__ = ["FILE_BLOCKS", "LTI", "PID", "Abs", "Actuator", "Chirp", "Clock", "Constant",
-           "DeadZone", "Demux", "Expression", "FromFile", "Function", "Gain", "Integrator",
-           "LookupTable1D", "LookupTable2D", "LookupTableND", "MinMax", "Mux",
+__all__ = ["FILE_BLOCKS", "LTI", "PID", "Abs", "Actuator", "Backlash", "Chirp", "Clock",
+           "Constant", "DeadZone", "Demux", "Expression", "FromFile", "Function", "Gain",
+           "Integrator", "LookupTable1D", "LookupTable2D", "LookupTableND", "MinMax", "Mux",
            "PiecewiseLinear", "Product", "Pulse", "Quantizer", "Ramp", "RateLimiter",
-           "Saturation", "Sign", "Sine", "Square", "Step", "Sum",
+           "Saturation", "Sensor", "Sign", "Sine", "Square", "Step", "Sum",
            "BandLimitedWhiteNoise", "DiscreteIntegrator", "DiscretePID", "DiscreteStateSpace",
            "DiscreteTransferFunction", "LimitedIntegrator", "RateTransition", "Relay", "Switch",
            "UnitDelay", "ZeroOrderHold"]
