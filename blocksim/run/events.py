@@ -42,6 +42,7 @@ from blocksim.run.solvers import (
     apply_hit,
     budget_failure,
 )
+from blocksim.run.stepping import hermite, rk_step
 
 if TYPE_CHECKING:
     from blocksim.plan import ExecutionPlan
@@ -299,30 +300,6 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
     return traj
 
 
-def _rk_step(rhs_into: Callable, method: str, t: float, X: np.ndarray, h: float,
-             t_hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """One RK4 or Euler step from ``(t, X)``: the new state and ``f(t, X)``."""
-    k1 = rhs_into(t, X, np.empty(X.size)).copy()
-    if method != "rk4":
-        return X + h * k1, k1
-    k2 = rhs_into(t + 0.5 * h, X + 0.5 * h * k1, np.empty(X.size)).copy()
-    k3 = rhs_into(t + 0.5 * h, X + 0.5 * h * k2, np.empty(X.size)).copy()
-    k4 = rhs_into(t_hi, X + h * k3, np.empty(X.size)).copy()
-    return X + (h / 6.0) * ((k1 + k4) + (k2 + k3) * 2.0), k1
-
-
-def _hermite(t0: float, x0: np.ndarray, f0: np.ndarray, t1: float, x1: np.ndarray,
-             f1: np.ndarray) -> Callable[[float], np.ndarray]:
-    h = t1 - t0
-
-    def at(t: float) -> np.ndarray:
-        s = (t - t0) / h
-        h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-        h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-        return h00 * x0 + h10 * h * f0 + h01 * x1 + h11 * h * f1
-    return at
-
-
 def _finish_step(fns: Any, ev: EventState, method: str, t: float, t_end: float, t_hi: float,
                  X: np.ndarray, first: tuple[np.ndarray, np.ndarray] | None,
                  traj: Trajectory, log: Callable) -> tuple[np.ndarray, bool]:
@@ -336,7 +313,7 @@ def _finish_step(fns: Any, ev: EventState, method: str, t: float, t_end: float, 
             x_new, f0 = first
             first = None
         else:
-            x_new, f0 = _rk_step(rhs_into, method, t, X, t_end - t, t_hi)
+            x_new, f0 = rk_step(rhs_into, method, t, X, t_end - t, t_hi)
             traj.n_rhs += stages
             if not np.isfinite(x_new).all():
                 raise NonFinite(t, X.copy(), t)
@@ -346,10 +323,10 @@ def _finish_step(fns: Any, ev: EventState, method: str, t: float, t_end: float, 
             ev.after_step(g_new)
             return x_new, False
         f1 = rhs_into(t_end, x_new, np.empty(X.size)).copy()
-        interp = _hermite(t, X, f0, t_end, x_new, f1)
+        interp = hermite(t, X, f0, t_end, x_new, f1)
         t_ev, fired = ev.earliest(idx, lambda s, _i=interp: ev.values(s, _i(s)), t, t_end)
         if t_ev > t:
-            X, _ = _rk_step(rhs_into, method, t, X, t_ev - t, t_ev)
+            X, _ = rk_step(rhs_into, method, t, X, t_ev - t, t_ev)
             traj.n_rhs += stages
         if ev.fire(t_ev, X, fired):
             log(t_ev, X)
