@@ -7,6 +7,7 @@ The files of a run (``result.npz``, ``signals.csv``, ``summary.json``; ``failed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -105,7 +106,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from blocksim.errors import FastPathWarning
     from blocksim.run.paths import fast_default
 
-    mode = "auto" if args.fast is None else args.fast
+    # Without --fast/--no-fast the process default stands: $BLOCKSIM_FAST, else "auto".
+    mode = args.fast
     shown = warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):
@@ -114,7 +116,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         else:
             shown(message, category, filename, lineno, file, line)
 
-    with warnings.catch_warnings(), fast_default(mode):
+    with warnings.catch_warnings(), (
+            contextlib.nullcontext() if mode is None else fast_default(mode)):
         warnings.showwarning = show
         return _run_command(args)
 

@@ -115,3 +115,17 @@ def test_a_trace_window_too_small_or_too_large_is_refused(tmp_path, monkeypatch,
     assert code == 2, err[:300]
     assert "Traceback" not in err
     assert f"camp.toml: [traces] (line 14): trace 'err': {words}" in err
+
+
+@pytest.mark.parametrize(("env", "words"), [("0", "plain path: disabled (fast=False)"),
+                                            ("off", "plain path: disabled (fast=False)")])
+def test_blocksim_fast_in_the_environment_reaches_blocksim_run(tmp_path, monkeypatch, capsys,
+                                                               env, words):
+    # Without --fast/--no-fast the CLI forced "auto" over $BLOCKSIM_FAST, so the stress
+    # mode's plain half ran on the compiled path too.
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("BLOCKSIM_FAST", env)
+    shutil.copy(DIAGRAMS / "example_servo.toml", tmp_path / "servo.toml")
+    code = main(["run", "servo.toml", "--t-end", "0.05", "--out", "o", "--progress", "never"])
+    out = capsys.readouterr().out
+    assert code == 0 and words in out, out
