@@ -38,7 +38,8 @@ def to_dot(diagram: Diagram, *, depth: int | None = None) -> str:
         compass = "w" if side == "in" else "e"
         return f"{node_id(prefix, ep.block)}:{_q(ep.port)}:{compass}"
 
-    def level(d: Diagram, prefix: str, indent: str, lvl_depth: int | None) -> None:
+    def level(d: Diagram, prefix: str, indent: str, lvl_depth: int | None,
+              inherited: object = None) -> None:
         for name in d.exposed_inputs:
             lines.append(f"{indent}{node_id(prefix, '@in.' + name)} [shape=cds, label={_q(name)},"
                          " fillcolor=white];")
@@ -51,7 +52,8 @@ def to_dot(diagram: Diagram, *, depth: int | None = None) -> str:
                 lines.append(f"{indent}  label={_q(name + ' (' + cluster_title(child) + ')')};"
                              " style=\"filled,dashed\"; fillcolor=\"#f4f4f4\";")
                 level(child, f"{prefix}{name}.", indent + "  ",
-                      None if lvl_depth is None else lvl_depth - 1)
+                      None if lvl_depth is None else lvl_depth - 1,
+                      child.sample_time if child.sample_time.is_discrete else inherited)
                 lines.append(f"{indent}}}")
                 continue
             tname = "subsystem" if isinstance(child, Diagram) else type_label(child)
@@ -60,7 +62,7 @@ def to_dot(diagram: Diagram, *, depth: int | None = None) -> str:
             mid = f"{_rec(name)}\\n{_rec(tname)}"
             label = "|".join(x for x in (f"{{{ins}}}" if ins else "", mid,
                                          f"{{{outs}}}" if outs else "") if x)
-            color = node_color(child, palette)
+            color = node_color(child, palette, inherited)
             lines.append(f"{indent}{node_id(prefix, name)} [label=\"{{{label}}}\", "
                          f"fillcolor={_q(color)}];")
         for w in d.wires:

@@ -67,3 +67,19 @@ def test_graph_colours_blocks_by_rate():
             if ln.strip().startswith(f"\"{n}\"") and "fillcolor" in ln}
     assert RATE_COLORS[0] in line["fast"] and RATE_COLORS[1] in line["slow"]
     assert COLORS["stateful"] in line["plant"]
+
+
+def test_blocks_inside_a_sampled_subsystem_take_its_colour():
+    sub = bs.Diagram("sub")
+    sub.add("plant", Lag())
+    sub.expose_input("u", "plant.u")
+    sub.expose_output("y", "plant.y")
+    sub.run_at(0.1)
+    d = bs.Diagram("outer")
+    d.add("s", sub)
+    d.add("h", Hold(0.02))
+    d.connect("s.y", "h.u")
+    d.connect("h.y", "s.u")
+    line = next(ln for ln in to_dot(d).splitlines()
+                if ln.strip().startswith('"s.plant"') and "fillcolor" in ln)
+    assert rate_colors(d)[(0.1, 0.0)] == RATE_COLORS[1] and RATE_COLORS[1] in line
