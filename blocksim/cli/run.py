@@ -22,12 +22,10 @@ from blocksim.cli.common import EXIT_OK, EXIT_SIM, UsageError, load_spec, overri
 from blocksim.cli.progress import ProgressBar, progress_factory
 from blocksim.errors import DiagramError, SimulationError
 from blocksim.files.errors import DiagramFileError
-from blocksim.run.events import write_events_csv
 from blocksim.run.outputs import OutputFolder, safe_path_component
 
 #: The files ``blocksim run`` writes into its folder (replaced or dropped by the next run).
-RUN_FILES = ("result.npz", "signals.csv", "summary.json", "failed.npz", "failed.json",
-             "events.csv")
+RUN_FILES = ("result.npz", "signals.csv", "summary.json", "failed.npz", "failed.json")
 FAILURE_FILES = ("failed.npz", "failed.json")
 
 
@@ -204,12 +202,8 @@ def _run_command(args: argparse.Namespace) -> int:
         # A good run replaces the previous set whole: stale failure files are dropped.
         result.save(out.path / "result.npz")
         result.to_csv(out.path / "signals.csv")
-        if result.events:  # one row per zero-crossing event: t, block, guard
-            write_events_csv(out.path / "events.csv", result.events)
         json_writer(summary)(out.path / "summary.json")
     placed = [out_dir / n for n in ("result.npz", "signals.csv", "summary.json")]
-    if result.events:
-        placed.append(out_dir / "events.csv")
     _print_run_summary(spec, result, settings, placed)
     return EXIT_OK
 
