@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blocksim.errors import SimulationError
+from blocksim.run.locating import BRENTQ_RTOL, locate_crossing
 from blocksim.run.solvers import (
     KernelFault,
     NonFinite,
@@ -41,6 +42,9 @@ from blocksim.run.solvers import (
     Trajectory,
     apply_hit,
     budget_failure,
+    checked_rhs,
+    narrowed,
+    sample_logger,
 )
 from blocksim.run.stepping import hermite, rk_step
 
@@ -49,8 +53,6 @@ if TYPE_CHECKING:
     from blocksim.run.settings import RunSettings, RunTimes
 
 
-#: The smallest relative tolerance brentq accepts (4 eps), a little above it.
-BRENTQ_RTOL = 4.5 * 2.220446049250313e-16
 #: With guards, an adaptive step is at most the horizon over this.
 MAX_STEP_FRACTION = 50
 
@@ -119,29 +121,9 @@ class EventState:
         self._sides(g_new)
 
     def locate(self, j: int, f: Callable[[float], float], ta: float, tb: float) -> float:
-        """The time of guard ``j``'s crossing of its level in ``[ta, tb]``."""
-        from scipy.optimize import brentq
-
-        L, s = self.level[j], self.side[j]
-        fa, fb = f(ta) - L, f(tb) - L
-        if not fa * s > 0:
-            # at the level (a re-armed guard's restart): a point of the step on its side
-            fa = 0.0
-            for frac in (0.25, 0.5, 0.75, 1e-6):
-                tm = ta + frac * (tb - ta)
-                if (f(tm) - L) * s > 0:
-                    ta, fa = tm, f(tm) - L
-                    break
-            if fa == 0.0:
-                return ta
-        if fb == 0.0:
-            return tb
-        r = float(brentq(lambda t: f(t) - L, ta, tb, xtol=self.tol, rtol=BRENTQ_RTOL))
-        step = self.tol
-        while (f(r) - L) * s > 0 and r < tb:  # the event time is on the crossed side
-            r = min(r + step, tb)
-            step *= 2.0
-        return r
+        """The time of guard ``j``'s crossing of its level in ``[ta, tb]``
+        (:func:`~blocksim.run.locating.locate_crossing`)."""
+        return locate_crossing(f, ta, tb, float(self.level[j]), float(self.side[j]), self.tol)
 
     def earliest(self, idx: np.ndarray, g_of: Callable[[float], np.ndarray], ta: float,
                  tb: float) -> tuple[float, list[int]]:
@@ -201,17 +183,6 @@ class EventState:
             raise Chattering(t, self.label[j], self.name[j], len(self.recent), self.window)
 
 
-def _logger(outputs: Callable, keep: np.ndarray | None, traj: Trajectory) -> Callable:
-    def log(t: float, x: np.ndarray) -> None:
-        Y = outputs(t, x)
-        if not np.isfinite(Y).all():
-            raise NonFinite(t, np.array(x, dtype=float), t)
-        traj.t.append(t)
-        traj.X.append(np.array(x, dtype=float))
-        traj.Y.append(np.array(Y, dtype=float) if keep is None else Y[keep])
-    return log
-
-
 def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: RunTimes,
                               settings: RunSettings, keep: np.ndarray | None,
                               traj: Trajectory, hit: Callable | None = None) -> Trajectory:
@@ -224,24 +195,18 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
     # would miss both crossings. As Simulink does by default, steps are at most a fiftieth
     # of the horizon (a smaller max_step is kept).
     max_step = min(settings.max_step, (times.t1 - times.t0) / MAX_STEP_FRACTION)
-    opts = {"rtol": settings.rtol, "atol": settings.atol, "max_step": max_step}
+    tols = {"rtol": settings.rtol, "atol": settings.atol}
+    opts = {**tols, "max_step": max_step}
     t_log = times.t_log
     hit_at = {float(th): r for r, th in enumerate(times.hits)} if hit is not None else {}
-    log = _logger(fns.outputs, keep, traj)
     X = np.array(x0, dtype=float)
+    last = [times.t0, X.copy()]  # the last accepted step: where a failure is reported from
+    log = sample_logger(fns.outputs, keep, traj, last)
     k = 0  # next log time
     pieces = times.pieces
     for j, (a, b) in enumerate(pieces):
         final = j == len(pieces) - 1
-        b_minus = math.nextafter(b, -math.inf)
-
-        def fun(t: float, x: np.ndarray, _a=a, _b=b, _bm=b_minus) -> np.ndarray:
-            d = fns.rhs(t if t < _b else _bm, x)
-            if not (np.isfinite(d).all() and np.isfinite(x).all()):
-                raise NonFinite(t, traj.X[-1] if traj.X else x0, traj.t[-1] if traj.t else _a,
-                                np.array(x))
-            return d
-
+        fun = checked_rhs(fns.rhs, b, last)
         if a in hit_at:
             apply_hit(hit, a, X, times.due[hit_at[a]])
         end_log = final and b not in hit_at
@@ -251,14 +216,22 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
             k += 1
         g_prev = ev.start(t, X)
         solver = cls(fun, t, X, b, **opts)
+        t_resume = -math.inf  # where a narrowed-down restart gets its normal step size back
         while solver.status == "running":
-            message = solver.step()
+            try:
+                message = solver.step()
+            except NonFinite as e:  # as in integrate_adaptive: narrow down, or step around
+                traj.n_rhs += int(solver.nfev)
+                solver = narrowed(cls, fun, solver, e, b, max_step, tols)
+                t_resume = float(e.t)
+                continue
             if solver.status == "failed":
                 raise SolverFailure(f"{settings.solver} failed at t = {solver.t:.6g} s: "
                                     f"{message}", float(solver.t), solver.y.copy())
             traj.n_steps += 1
             t_old, t_new = float(solver.t_old), float(solver.t)
             x_new = solver.y
+            last[0], last[1] = t_new, x_new.copy()
             g_new = ev.values(t_new, x_new)
             idx = ev.crossed(g_new)
             dense = solver.dense_output() if (idx.size or k < len(t_log)) else None
@@ -275,6 +248,7 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                     traj.n_rhs += int(solver.nfev)
                     return traj
                 traj.n_rhs += int(solver.nfev)
+                last[0], last[1] = t_ev, X.copy()
                 g_prev = ev.start(t_ev, X)
                 solver = cls(fun, t_ev, X, b, **opts)
                 continue
@@ -289,6 +263,10 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                                   float(solver.step_size or 0.0), solver.status == "running", x_new)
             if stop is not None:  # the evaluation budget and the smallest step
                 raise stop
+            if t_new > t_resume > -math.inf and solver.status == "running":
+                traj.n_rhs += int(solver.nfev)  # past the trouble: normal step sizes again
+                solver = cls(fun, t_new, x_new.copy(), b, **opts)
+                t_resume = -math.inf
         del g_prev
         traj.n_rhs += int(solver.nfev)
         X = solver.y.copy()
@@ -347,18 +325,25 @@ def integrate_events_fixed(fns: Any, ev: EventState, x0: np.ndarray, times: RunT
 
     grid, log_mask, t_hi_of = times.fixed_grid(settings.dt)
     rows = nearest_rows(grid, times.hits) if hit is not None else None
-    log = _logger(fns.outputs, keep, traj)
     X = np.array(x0, dtype=float)
+    last = [float(grid[0]), X.copy()]
+    log = sample_logger(fns.outputs, keep, traj, last)
     ev.start(float(grid[0]), X)
     for i in range(len(grid) - 1):
         t, t_end = float(grid[i]), float(grid[i + 1])
+        last[0], last[1] = t, X.copy()
         if rows is not None and rows[i] >= 0:
             apply_hit(hit, t, X, times.due[rows[i]])
             ev.start(t, X)
         if log_mask[i]:
             log(t, X)
-        X, terminal = _finish_step(fns, ev, settings.solver, t, t_end, float(t_hi_of[i]), X,
-                                   None, traj, log)
+        try:
+            X, terminal = _finish_step(fns, ev, settings.solver, t, t_end, float(t_hi_of[i]),
+                                       X, None, traj, log)
+        except (NonFinite, KernelFault, Chattering):
+            raise
+        except Exception as exc:  # a block function raised within the step: say where
+            raise KernelFault(t, X.copy(), exc, [(t, X.copy()), (t_end, X.copy())]) from exc
         if terminal:
             return traj
         traj.n_steps += 1
@@ -395,7 +380,7 @@ def integrate_events_compiled(run: Any, ev: EventState, x0: np.ndarray, times: R
              if rows is not None else ())
     G = np.zeros(ev.n)
     dirs = np.ascontiguousarray(ev.direction, dtype=np.float64)
-    log = _logger(run.outputs, keep, traj)
+    log = sample_logger(run.outputs, keep, traj, [float(grid[0]), X.copy()])
     stages = 4 if settings.solver == "rk4" else 1
     flushed = 0
 
@@ -455,11 +440,18 @@ def run_with_events(plan: ExecutionPlan, fns: Any, P: np.ndarray, x0: np.ndarray
     ``rhs``, ``rhs_into``, ``outputs``, ``guards``); the events go to ``traj.events``."""
     ev = EventState(plan, P, settings, fns.outputs, fns.guards, fns.rhs)
     traj.events = ev.events
-    if settings.fixed_step and hasattr(fns, "integrate_rk45"):  # the compiled path
-        return integrate_events_compiled(fns, ev, x0, times, settings, keep, traj)
-    if settings.fixed_step:
-        return integrate_events_fixed(fns, ev, x0, times, settings, keep, traj, hit)
-    return integrate_events_adaptive(fns, ev, x0, times, settings, keep, traj, hit)
+    try:
+        if settings.fixed_step and hasattr(fns, "integrate_rk45"):  # the compiled path
+            return integrate_events_compiled(fns, ev, x0, times, settings, keep, traj)
+        if settings.fixed_step:
+            return integrate_events_fixed(fns, ev, x0, times, settings, keep, traj, hit)
+        return integrate_events_adaptive(fns, ev, x0, times, settings, keep, traj, hit)
+    except (NonFinite, KernelFault, SolverFailure, Chattering):
+        raise
+    except Exception as exc:  # a guard or a reset raised: the usual named failure
+        t = traj.t[-1] if traj.t else times.t0
+        x = traj.X[-1] if traj.X else np.array(x0, dtype=float)
+        raise KernelFault(t, np.array(x, dtype=float), exc) from exc
 
 
 def chattering_error(source: str | None, exc: Chattering, t_kept: float) -> SimulationError:
