@@ -18,8 +18,9 @@ import numpy as np
 
 from blocksim.campaign.execute import Case
 from blocksim.campaign.schema import TARGET, SetTable, VaryEntry, describe
-from blocksim.errors import suggest
+from blocksim.errors import DiagramError, suggest
 from blocksim.files.document import FileContext
+from blocksim.run.context import check_rate_param
 
 
 def stable_key(text: str) -> int:
@@ -89,6 +90,10 @@ def resolve_targets(ctx: FileContext, raw: VaryEntry, model: Any,
         sl = model.state_slices[name]
         value = np.asarray(model.initial_state()[sl], dtype=float)
     elif name in model.param_slices:
+        try:
+            check_rate_param(raw.target, model.layout.rate_params, name)
+        except DiagramError as e:
+            raise ctx.error(str(e), raw.path, raw.target) from None
         kind, key = "param", name
         value = np.asarray(model.get_param(name), dtype=float)
     elif "." not in name and name in file_values:

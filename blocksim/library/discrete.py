@@ -252,6 +252,9 @@ class DiscreteIntegrator(Block):
     element).
     """
 
+    #: the period is also a kernel weight: structural, not settable at run time
+    rate_params = ("Ts",)
+
     scalar_kernel = True
     param_layout = DINT_PARAMS
 

@@ -39,6 +39,9 @@ class DiscretePID(Block):
     integrator state.
     """
 
+    #: the period is also a kernel weight: structural, not settable at run time
+    rate_params = ("Ts",)
+
     scalar_kernel = True
     param_layout = PID_PARAMS
 

@@ -66,6 +66,9 @@ class BandLimitedWhiteNoise(Block):
     ``y`` out.
     """
 
+    #: the period is also a kernel weight: structural, not settable at run time
+    rate_params = ("Ts",)
+
     scalar_kernel = True
     param_layout = NOISE_PARAMS
 

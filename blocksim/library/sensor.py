@@ -51,6 +51,9 @@ class Sensor(Block):
     out; ``y`` reads ``u`` only without latency, so a sensor with latency breaks a loop.
     """
 
+    #: the period is also a kernel weight: structural, not settable at run time
+    rate_params = ("Ts",)
+
     scalar_kernel = True
     param_layout = SENSOR_PARAMS
 

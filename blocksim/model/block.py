@@ -139,6 +139,10 @@ class Block:
     guard_directions: tuple[int, ...] = ()
     guard_names: tuple[str, ...] = ()
     terminal: tuple[bool, ...] = ()
+    #: Parameters that are also the block's sample period (``Ts`` of a discrete integrator):
+    #: structural, so a run may not set them (:func:`blocksim.run.context.assign_param`
+    #: refuses): a new value would change the kernel's weight but not the rate.
+    rate_params: ClassVar[tuple[str, ...]] = ()
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Block:
         # Remember the constructor call so the block can be written back to a diagram file.

@@ -165,6 +165,10 @@ class Layout:
             for pname, (sl, shape) in blk.param_slices().items():
                 self.param_slices[f"{self.leaves[li]}.{pname}"] = (
                     slice(base + sl.start, base + sl.stop), shape)
+        #: ``"block.param"`` names that are also a discrete block's period (Block.rate_params)
+        self.rate_params = frozenset(
+            f"{self.leaves[li]}.{pname}" for li, blk in enumerate(self.blocks)
+            if self.leaf_rate[li].is_discrete for pname in blk.rate_params)
         self.inputs = dict(flat.inputs)
         #: leaves with continuous states, in layout order
         self.stateful = tuple(li for li, b in enumerate(self.blocks) if b.n_states)

@@ -8,7 +8,7 @@ different values may run side by side.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,15 +29,36 @@ class RunContext:
             a.setflags(write=False)
 
 
-def assign_param(where: str, param_slices: Mapping[str, tuple[slice, tuple[int, ...]]],
-                 P: np.ndarray, name: str, value: Any) -> None:
-    """Write parameter ``name`` (``"block.param"``) into the vector ``P``, checking its size.
+def check_rate_param(where: str, rate_params: Collection[str], name: str) -> None:
+    """Refuse a run-time value for ``name`` when it is a block's sample period
+    (:attr:`blocksim.model.block.Block.rate_params`): the rate is structural.
 
     Raises:
-        DiagramError: an unknown name (with suggestions) or a value of the wrong size.
+        DiagramError: naming the parameter and saying to set the sample time in the file.
+    """
+    if name in rate_params:
+        block = name.rpartition(".")[0]
+        raise DiagramError(
+            f"{where}: parameter {name!r} is the sample time of block '{block}' and cannot be "
+            f"set at run time (the kernel would see the new value but the block would keep its "
+            f"rate): set the sample time in the diagram file, for example through a diagram "
+            f"parameter ({name.rpartition('.')[2]} = \"${{Ts}}\" in the block, then "
+            f"--set Ts=...), which changes both")
+
+
+def assign_param(where: str, param_slices: Mapping[str, tuple[slice, tuple[int, ...]]],
+                 P: np.ndarray, name: str, value: Any, rate_params: Collection[str] = ()) -> None:
+    """Write parameter ``name`` (``"block.param"``) into the vector ``P``, checking its size.
+
+    ``rate_params``: the names that are sample periods (refused, :func:`check_rate_param`).
+
+    Raises:
+        DiagramError: an unknown name (with suggestions), a sample period, or a value of the
+            wrong size.
     """
     if name not in param_slices:
         raise DiagramError(f"{where}: unknown parameter {name!r}" + suggest(name, param_slices))
+    check_rate_param(where, rate_params, name)
     sl, shape = param_slices[name]
     v = np.asarray(value, dtype=float)
     if v.size != sl.stop - sl.start:
@@ -75,4 +96,4 @@ def initial_state(where: str, x0: np.ndarray, state_slices: Mapping[str, slice],
     return x
 
 
-__all__ = ["RunContext", "assign_param", "initial_state", "input_param"]
+__all__ = ["RunContext", "assign_param", "check_rate_param", "initial_state", "input_param"]
