@@ -237,7 +237,9 @@ def test_linearize(tmp_path, capsys, monkeypatch):
 
 def test_types(tmp_path, capsys):
     p = run("types", cwd=tmp_path)
-    assert p.returncode == 0 and "Gain" in p.stdout and "Function" not in p.stdout
+    names = [line.split()[0] for line in p.stdout.splitlines() if line.strip()]
+    # Function (a Python callable) cannot come from a file, so it is not listed.
+    assert p.returncode == 0 and "Gain" in names and "Function" not in names
     code, out, _ = main(capsys, "types", "Saturation")
     assert code == 0 and "lower" in out
     assert main(capsys, "types", "Saturn")[0] == 2

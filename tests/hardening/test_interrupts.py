@@ -116,9 +116,9 @@ def test_ctrl_c_while_the_console_script_imports_the_cli(tmp_path, diagram, modu
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("module", ["scipy", "blocksim.files", "blocksim.run.simulate"])
+@pytest.mark.parametrize("module", ["numpy", "blocksim.files", "blocksim.run.simulate"])
 def test_ctrl_c_while_main_loads_the_engine(tmp_path, diagram, module):
-    # numpy, scipy, the file reader and the engine load inside main(): exit 130 from there.
+    # numpy, the file reader and the engine load inside main() (scipy only when a run needs it): exit 130 from there.
     script = tmp_path / "drive.py"
     script.write_text(TRAP.format(module=module) + textwrap.dedent(f"""\
         from blocksim.cli import main
@@ -129,7 +129,7 @@ def test_ctrl_c_while_main_loads_the_engine(tmp_path, diagram, module):
     assert proc.returncode == 130
 
 
-@pytest.mark.parametrize("module", ["blocksim.cli", "scipy"])
+@pytest.mark.parametrize("module", ["blocksim.cli", "numpy"])
 def test_ctrl_c_while_python_m_blocksim_starts(tmp_path, diagram, module):
     script = tmp_path / "drive.py"
     script.write_text(TRAP.format(module=module) + textwrap.dedent(f"""\
