@@ -90,3 +90,20 @@ def test_the_key_follows_the_kernels_code_not_the_parameter_values():
     assert c.info["file"] != a.info["file"]
     r = bs.simulate(model_b, 1.0, dt=1e-2, fast=True)
     assert r["i.y"][-1] == pytest.approx(5.0, rel=1e-12)
+
+
+def test_a_renamed_diagram_reuses_the_compiled_module():
+    # The module's source (and so its cache key) does not carry the diagram's name: renaming
+    # or copying a diagram must not cost a new compilation.
+    from blocksim.backends.numba.codegen import generate
+    from blocksim.library import Gain
+
+    def decay(name: str):
+        d = bs.Diagram(name)
+        d.add("x", Integrator(x0=1.0))
+        d.add("k", Gain(-1.0))
+        d.connect_all(["x.y -> k.u", "k.y -> x.u"])
+        return d.build()
+
+    a, b = decay("decay"), decay("out/../renamed")
+    assert generate(a.plan, a.name).source == generate(b.plan, b.name).source
