@@ -159,6 +159,11 @@ class Layout:
             if self.leaf_rate[li].is_discrete:
                 disc[self.leaf_x[li]] = True
         self.discrete_mask = _frozen(disc)
+        #: The continuous states (neither discrete nor held), what the adaptive solvers
+        #: integrate and measure (blocksim.run.partial); None when that is every state or
+        #: none (the solvers then get the whole state, as for a purely continuous diagram)
+        cont = np.flatnonzero(~(disc | self.held_mask))
+        self.continuous_index = (_frozen(cont) if 0 < cont.size < self.n_states else None)
         self.param_slices: dict[str, tuple[slice, tuple[int, ...]]] = {}
         for li, blk in enumerate(self.blocks):
             base = self.leaf_p[li].start

@@ -187,8 +187,13 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                               settings: RunSettings, keep: np.ndarray | None,
                               traj: Trajectory, hit: Callable | None = None) -> Trajectory:
     """Adaptive integration with scipy's ``settings.solver`` and events (module docstring):
-    ``fns`` gives ``rhs(t, x)`` and ``outputs(t, x)``; pieces end at breakpoints and hits."""
+    ``fns`` gives ``rhs(t, x)`` and ``outputs(t, x)``; pieces end at breakpoints and hits.
+    The solver integrates the continuous states only (:mod:`blocksim.run.partial`)."""
     import scipy.integrate
+
+    from blocksim.run.partial import continuous_part
+
+    part = continuous_part(ev.plan.layout.continuous_index)
 
     cls = getattr(scipy.integrate, settings.solver)
     # Guards are checked at the ends of steps: a step over which a guard crosses twice
@@ -214,27 +219,30 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
         while k < len(t_log) and t_log[k] <= t:
             log(float(t_log[k]), X)
             k += 1
-        g_prev = ev.start(t, X)
-        solver = cls(fun, t, X, b, **opts)
+        ev.start(t, X)
+        Xt, sfun = X, part.wrap(fun, X)  # the held rest of the state, the solver's rhs
+        solver = cls(sfun, t, part.part(X), b, **opts)
         t_resume = -math.inf  # where a narrowed-down restart gets its normal step size back
         while solver.status == "running":
             try:
                 message = solver.step()
             except NonFinite as e:  # as in integrate_adaptive: narrow down, or step around
                 traj.n_rhs += int(solver.nfev)
-                solver = narrowed(cls, fun, solver, e, b, max_step, tols)
+                solver = narrowed(cls, sfun, solver, e, b, max_step, tols)
                 t_resume = float(e.t)
                 continue
             if solver.status == "failed":
                 raise SolverFailure(f"{settings.solver} failed at t = {solver.t:.6g} s: "
-                                    f"{message}", float(solver.t), solver.y.copy())
+                                    f"{message}", float(solver.t),
+                                    part.full(solver.y, Xt).copy())
             traj.n_steps += 1
             t_old, t_new = float(solver.t_old), float(solver.t)
-            x_new = solver.y
+            x_new = part.full(solver.y, Xt)
             last[0], last[1] = t_new, x_new.copy()
             g_new = ev.values(t_new, x_new)
             idx = ev.crossed(g_new)
-            dense = solver.dense_output() if (idx.size or k < len(t_log)) else None
+            dense = (part.dense(solver.dense_output(), Xt) if (idx.size or k < len(t_log))
+                     else None)
             if idx.size:
                 t_ev, fired = ev.earliest(idx, lambda s, _d=dense: ev.values(s, _d(s)), t_old,
                                           t_new)
@@ -249,8 +257,9 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                     return traj
                 traj.n_rhs += int(solver.nfev)
                 last[0], last[1] = t_ev, X.copy()
-                g_prev = ev.start(t_ev, X)
-                solver = cls(fun, t_ev, X, b, **opts)
+                ev.start(t_ev, X)
+                Xt, sfun = X, part.wrap(fun, X)
+                solver = cls(sfun, t_ev, part.part(X), b, **opts)
                 continue
             while k < len(t_log) and (t_log[k] < t_new or (t_log[k] == t_new and (
                     end_log or t_new < b))):
@@ -258,18 +267,16 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                 log(tk, x_new if tk == t_new else dense(tk))
                 k += 1
             ev.after_step(g_new)
-            g_prev = g_new
             stop = budget_failure(settings.solver, settings, traj.n_rhs + int(solver.nfev), t_new,
                                   float(solver.step_size or 0.0), solver.status == "running", x_new)
             if stop is not None:  # the evaluation budget and the smallest step
                 raise stop
             if t_new > t_resume > -math.inf and solver.status == "running":
                 traj.n_rhs += int(solver.nfev)  # past the trouble: normal step sizes again
-                solver = cls(fun, t_new, x_new.copy(), b, **opts)
+                solver = cls(sfun, t_new, part.part(x_new).copy(), b, **opts)
                 t_resume = -math.inf
-        del g_prev
         traj.n_rhs += int(solver.nfev)
-        X = solver.y.copy()
+        X = part.full(solver.y, Xt).copy()
     t1 = pieces[-1][1]
     if t1 in hit_at:
         apply_hit(hit, t1, X, times.due[hit_at[t1]])
