@@ -46,6 +46,15 @@ CODEGEN_VERSION = 4
 #: between parts; one call per part costs nanoseconds. Smaller diagrams keep one function.
 CHUNK_LINES = 400
 
+#: Generated lines of a right-hand side small enough to be inlined into the loops that call
+#: it (numba's ``forceinline``: LLVM's alwaysinline). A call passes each of its four arrays
+#: as seven values, most on the stack, and the loop cannot keep anything in registers
+#: across it: for a small diagram that glue is a noticeable part of an evaluation (the
+#: td-ndo loop's RK4 run 0.72 s -> 0.63 s per 300 s, the same numbers bit for bit). The
+#: loops then hold one copy per call site, so a large rhs stays a call: its compile time
+#: would grow and its glue is a small part of its cost.
+INLINE_RHS_LINES = 200
+
 # Explicit signatures: rhs and outputs are compiled (or loaded from the cache) when the module
 # is imported, the loops and rhs_finite when a run first needs them (FastPlan.prepare_*), with
 # exactly these types, so no call during a run compiles anything. Each function that calls
@@ -293,9 +302,10 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
             line_leaf[len(src)] = li
 
     def function(fname: str, sig: str, args: str, doc: str,
-                 items: list[tuple[list[str], int]]) -> None:
+                 items: list[tuple[list[str], int]], inline_lines: int = 0) -> None:
         # One function, or for a large diagram a sequence of part functions called in order
-        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size.
+        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size. A function
+        # of at most inline_lines lines is inlined into its callers (INLINE_RHS_LINES).
         groups: list[list[tuple[list[str], int]]] = [[]]
         size = 0
         for item in items:
@@ -304,6 +314,7 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                 size = 0
             groups[-1].append(item)
             size += len(item[0])
+        inline = ", forceinline=True" if len(groups) == 1 and size <= inline_lines else ""
         if len(groups) > 1:
             for g, group in enumerate(groups):
                 src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {fname}_{g}({args}):",
@@ -311,7 +322,7 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                 for lines, li in group:
                     emit(lines, li)
                 src.append("    return")
-        src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {fname}({args}):",
+        src.extend(["", "", f'@njit("{sig}", cache=True{inline})', f"def {fname}({args}):",
                     f'    """{doc}"""'])
         if len(groups) > 1:
             src.extend(f"    {fname}_{g}({args})" for g in range(len(groups)))
@@ -325,7 +336,7 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
              "dX = x'(t, X): the calls that reach a state derivative, then the derivatives.",
              [(per_call[k], steps[k].leaf) for k in range(len(steps)) if steps[k].in_rhs]
              + [(lines, s.leaf) for lines, s in zip(per_state, plan.derivative_steps,
-                                                    strict=True)])
+                                                    strict=True)], INLINE_RHS_LINES)
     function("outputs", SIG_OUTPUTS, "t, X, P, W", "Every output into W[:NY] (for logging).",
              [(per_call[k], steps[k].leaf) for k in range(len(steps))])
     loop = _LOOP
