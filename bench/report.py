@@ -324,6 +324,20 @@ def check_render(d: dict[str, Any]) -> list[str]:
     return check_time.render(d)
 
 
+def stiff_render(d: dict[str, Any]) -> list[str]:
+    """Part (i), rendered by its own module."""
+    from bench.parts import stiff
+
+    return stiff.render(d)
+
+
+def tworate_render(d: dict[str, Any]) -> list[str]:
+    """Part (j): the two-rate diagram against its continuous twin (compiled RK4)."""
+    from bench.parts import two_rate
+
+    return two_rate.render(d)
+
+
 def ahvfloor_render(d: dict[str, Any]) -> list[str]:
     """Part (f), rendered by its own module."""
     from bench.parts import ahv_floor
@@ -377,7 +391,10 @@ def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
                 ("batch", "## (e) Batches: runs per second", batch_render),
                 ("ahvfloor", "## (f) AHV floor", ahvfloor_render),
                 ("check", "## (g) blocksim check of the 2,000-block chain", check_render),
-                ("firstrun", "## (h) The main job's first run, by phase", firstrun_render)]
+                ("firstrun", "## (h) The main job's first run, by phase", firstrun_render),
+                ("stiff", "## (i) Stiff: Radau with the diagram's Jacobian", stiff_render),
+                ("tworate", "## (j) Sample hits: two rates on the compiled path",
+                 tworate_render)]
     for key, title, fn in sections:
         d = parts.get(key)
         out += ["", title, ""]

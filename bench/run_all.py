@@ -52,6 +52,13 @@ Parts:
 (h) ``firstrun`` — the main job's first run with empty compile caches, then warm, in fresh
     interpreters, by phase (import, load, build, compile, simulate, write; the total and the
     CPU time): ``bench/parts/first_run.py``, also ``python -m bench.parts.first_run``.
+(i) ``stiff`` — Radau on Van der Pol at mu = 1000 (rtol 1e-9), blocksim's compiled path with
+    the diagram's Jacobian against ``solve_ivp`` with an analytic Jacobian on a fused numba RHS
+    (``bench/parts/stiff.py``, also ``python -m bench.parts.stiff``).
+(j) ``tworate`` — sample hits on the compiled RK4 path: the two-rate loop (0.01 s and 0.05 s,
+    offset 0.005 s) against the same loop without its discrete blocks, 300 s at dt = 1e-3;
+    the requirement is a ratio of at most 1.5 (``bench/parts/two_rate.py``, also
+    ``python -m bench.parts.two_rate``).
 """
 
 from __future__ import annotations
@@ -81,10 +88,13 @@ from bench.parts.common import BENCH, log, machine_load  # noqa: E402
 from bench.parts.first_run import part_first_run  # noqa: E402
 from bench.parts.main_job import part_profile  # noqa: E402
 from bench.parts.scaling import part_scaling  # noqa: E402
+from bench.parts.stiff import part_stiff  # noqa: E402
 from bench.parts.tdndo_loop import TDNDO_ENTRIES, part_tdndo  # noqa: E402
+from bench.parts.two_rate import part_tworate  # noqa: E402
 
 OUT = BENCH / "_out"
-PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor", "check", "firstrun")
+PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor", "check", "firstrun",
+         "stiff", "tworate")
 
 
 def parse_only(only: str | None) -> tuple[set[str], set[str]]:
@@ -148,6 +158,10 @@ def main(argv: list[str] | None = None) -> int:
                              else part_ahvfloor(300.0)),
         "check": lambda: part_check(runs=1 if args.quick else 3),
         "firstrun": part_first_run,
+        "stiff": lambda: part_stiff(300.0 if args.quick else 3000.0,
+                                    rounds=1 if args.quick else 3),
+        "tworate": lambda: part_tworate(30.0 if args.quick else 300.0,
+                                        rounds=1 if args.quick else 5),
     }
     for part in PARTS:
         if part not in parts or args.report_only:

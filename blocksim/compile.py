@@ -9,6 +9,8 @@ first use. A run never writes the model: its values live in a
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -20,6 +22,7 @@ from blocksim.backends.inlined import InlinedBackend
 from blocksim.backends.interpreter import diagnose, evaluate, locate_fault
 from blocksim.backends.python import generate_python
 from blocksim.errors import DiagramError, FastPathError, suggest
+from blocksim.library.rates import check_rate_transitions
 from blocksim.model.flatten import FlatModel, flatten
 from blocksim.model.graph import check_loops, port_graph, schedule
 from blocksim.plan import ExecutionPlan, Layout, SignalInfo
@@ -65,15 +68,25 @@ class CompiledModel:
             setattr(self, attr, getattr(self.layout, attr))
         self.graph = port_graph(flat)
         check_loops(self.graph, flat.source or f"diagram '{name}'")
+        check_rate_transitions(flat, flat.source or f"diagram '{name}'")
         self.calls = schedule(flat, self.graph)
         self.plan = ExecutionPlan(self.layout, self.calls, self.graph)
         self.P = self.layout.P0.copy()
         self.x0 = self.layout.x0.copy()
         self.inlining = inlining_default() if inline is None else bool(inline)
-        self._python = generate_python(self.plan, name)
-        self._inlined = InlinedBackend(self.plan, name, self._python)
         self._fast: FastPlan | FastPathError | None = None
         self._defaults: tuple[bytes, bool, BoundFunctions] | None = None
+
+    # The plain path's code is generated and compiled on first use: a run needs it, loading
+    # and checking a model (``blocksim check``) does not (a quarter of the 2,000-block
+    # chain's check). Two threads racing here build equal code; either is kept.
+    @functools.cached_property
+    def _python(self) -> GeneratedCode:
+        return generate_python(self.plan, self.name)
+
+    @functools.cached_property
+    def _inlined(self) -> InlinedBackend:
+        return InlinedBackend(self.plan, self.name, self._python)
 
     # -- run-time values -----------------------------------------------------------------------
     def context(self, params: Mapping[str, Any] | None = None,
@@ -84,7 +97,7 @@ class CompiledModel:
         vector) applied. The model is not changed."""
         P = self.P.copy()
         for k, v in (params or {}).items():
-            assign_param(self.name, self.param_slices, P, k, v)
+            assign_param(self.name, self.param_slices, P, k, v, self.layout.rate_params)
         for k, v in (inputs or {}).items():
             assign_param(self.name, self.param_slices, P, input_param(self.name, self.inputs,
                                                                       k), v)
@@ -108,7 +121,14 @@ class CompiledModel:
     def bind(self, P: np.ndarray | None = None) -> BoundFunctions:
         """The plain path's functions for one run with parameter vector ``P``."""
         P = self.P if P is None else P
-        return self.python_code(P).bind(P)
+        bound = self.python_code(P).bind(P)
+        if (self.plan.hybrid or self.plan.n_guards) and bound.hit is None \
+                and bound.guards is None:
+            # The inlined backend writes outputs and rhs; hits and guards (called at hits
+            # and after steps) come from the one-call-per-step plan, bound to the same P.
+            ref = self._python.bind(P)
+            bound = dataclasses.replace(bound, hit=ref.hit, guards=ref.guards)
+        return bound
 
     def fast_plan(self) -> FastPlan:
         """The compiled fast path of this model (:mod:`blocksim.backends.numba`), built on first
@@ -203,7 +223,7 @@ class CompiledModel:
 
     def set_param(self, name: str, value: Any) -> None:
         """Set the default value of parameter ``block.param`` (no rebuild needed)."""
-        assign_param(self.name, self.param_slices, self.P, name, value)
+        assign_param(self.name, self.param_slices, self.P, name, value, self.layout.rate_params)
 
     def get_param(self, name: str) -> np.ndarray:
         """Default value of ``block.param``."""

@@ -45,6 +45,16 @@ def float_arg(text: str) -> float:
     return v
 
 
+def count_arg(text: str) -> int:
+    """An argparse type: a whole number of at least 1 (``1000000`` or ``1e6``)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v.is_integer() and v >= 1):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 1")
+    return int(v)
+
 
 def safe_name(name: str, what: str = "[diagram] name") -> str:
     """``name`` as one safe folder name (:func:`blocksim.run.outputs.safe_path_component`:

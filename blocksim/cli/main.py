@@ -19,7 +19,15 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 
-from blocksim.cli.common import EXIT_INPUT, EXIT_INTERRUPT, EXIT_OK, EXIT_SIM, UsageError, float_arg
+from blocksim.cli.common import (
+    EXIT_INPUT,
+    EXIT_INTERRUPT,
+    EXIT_OK,
+    EXIT_SIM,
+    UsageError,
+    count_arg,
+    float_arg,
+)
 from blocksim.cli.progress import PROGRESS_DELAY
 from blocksim.errors import BlocksimError, DiagramError, SimulationError
 from blocksim.startup import loud_interrupts
@@ -88,6 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "DOP853, Radau, BDF, LSODA")
     sp.add_argument("--dt", type=float_arg, metavar="DT", help="fixed step [s] for rk4/euler")
     sp.add_argument("--log-dt", type=float_arg, metavar="DT", help="interval of logged samples [s]")
+    sp.add_argument("--max-rhs", type=count_arg, metavar="N",
+                    help="adaptive solvers: the most right-hand-side evaluations of the run "
+                         "(default: the file's [solver] max_rhs, else 10^6); past it the run "
+                         "stops as failed (exit 1), its samples kept")
     sp.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
                     help="progress bar on stderr: auto = on a terminal, for runs longer than "
                          f"{PROGRESS_DELAY:g} s (default auto)")
@@ -136,7 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="print the loop transfer L broken at each SIGNAL, one at a time "
                          "(convention: the loop is u = -L u)")
     sp.add_argument("--open", nargs="+", metavar="SIGNAL", default=[],
-                    help="with --loop: also open these signals or input ports")
+                    help="open these signals or input ports (for every --loop, and for "
+                         "--inputs/--outputs)")
     sp.add_argument("--margins", action="store_true",
                     help="with --loop: gain, phase, delay and disk margins with crossovers")
     sp.add_argument("--bode", metavar="OUT.png", help="with --loop: save a Bode plot")
@@ -147,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
                         description="List block types (built-in and from plugins) with their "
                                     "parameters, and registered scenario runners.")
     sp.add_argument("names", nargs="*", metavar="TYPE", help="describe these types in detail")
+    sp.add_argument("--doc", action="append", metavar="NAME", default=[],
+                    help="print the catalogue entry of block type NAME (Markdown: maths, "
+                         "ports with units, parameters; docs/blocks.md holds them all)")
     sp.set_defaults(func=command("check", "cmd_types"))
 
     sp = sub.add_parser("sweep", help="run a robustness campaign (many runs, in chunks; "

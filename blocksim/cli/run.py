@@ -22,10 +22,12 @@ from blocksim.cli.common import EXIT_OK, EXIT_SIM, UsageError, load_spec, overri
 from blocksim.cli.progress import ProgressBar, progress_factory
 from blocksim.errors import DiagramError, SimulationError
 from blocksim.files.errors import DiagramFileError
+from blocksim.run.events import write_events_csv
 from blocksim.run.outputs import OutputFolder, safe_path_component
 
 #: The files ``blocksim run`` writes into its folder (replaced or dropped by the next run).
-RUN_FILES = ("result.npz", "signals.csv", "summary.json", "failed.npz", "failed.json")
+RUN_FILES = ("result.npz", "signals.csv", "summary.json", "failed.npz", "failed.json",
+             "events.csv")
 FAILURE_FILES = ("failed.npz", "failed.json")
 
 
@@ -125,7 +127,7 @@ def _run_command(args: argparse.Namespace) -> int:
     overrides = overrides_of(args)
     # --t-end too: RunSettings.check() then judges the horizon the run will use.
     spec = spec.with_solver(method=args.solver, dt=args.dt, log_dt=args.log_dt,
-                            t_end=args.t_end)
+                            t_end=args.t_end, max_rhs=args.max_rhs)
     if args.out:
         out_dir = Path(args.out)
     else:
@@ -202,8 +204,12 @@ def _run_command(args: argparse.Namespace) -> int:
         # A good run replaces the previous set whole: stale failure files are dropped.
         result.save(out.path / "result.npz")
         result.to_csv(out.path / "signals.csv")
+        if result.events:  # one row per zero-crossing event: t, block, guard
+            write_events_csv(out.path / "events.csv", result.events)
         json_writer(summary)(out.path / "summary.json")
     placed = [out_dir / n for n in ("result.npz", "signals.csv", "summary.json")]
+    if result.events:
+        placed.append(out_dir / "events.csv")
     _print_run_summary(spec, result, settings, placed)
     return EXIT_OK
 

@@ -31,10 +31,10 @@ from blocksim.backends.batch.plan import BatchPlan
 from blocksim.compile import CompiledModel
 from blocksim.errors import DiagramError, SimulationError
 from blocksim.model.diagram import Diagram
-from blocksim.run.context import RunContext, input_param
+from blocksim.run.context import RunContext, check_rate_param, input_param
 from blocksim.run.paths import choose_path
 from blocksim.run.results import SimulationResult
-from blocksim.run.settings import RunSettings
+from blocksim.run.settings import MAX_RHS, RunSettings
 from blocksim.run.simulate import base_meta, log_layout, run_context
 from blocksim.run.solvers import (
     KernelFault,
@@ -83,6 +83,15 @@ class BatchResult:
         res = self.results[j]
         assert res is not None
         return res
+
+    @property
+    def t(self) -> np.ndarray:
+        """The time grid of the first variant that ran to the end (every variant logs at
+        the same times unless a terminal event ended it early)."""
+        for res, err in zip(self.results, self.errors, strict=True):
+            if err is None and res is not None:
+                return res.t
+        raise SimulationError("no variant ran to the end")
 
     @property
     def ok(self) -> np.ndarray:
@@ -139,6 +148,7 @@ def variant_params(model: CompiledModel, n: int, params: ParamsSpec,
     def set_one(rows: slice | int, name: str, value: Any, per_variant: bool) -> None:
         if name not in model.param_slices:
             model.get_param(name)  # raises the DiagramError naming it, with suggestions
+        check_rate_param(model.name, model.layout.rate_params, name)
         sl, shape = model.param_slices[name]
         size = sl.stop - sl.start
         a = np.asarray(value, dtype=float)
@@ -244,6 +254,7 @@ def simulate_batch(
     rtol: float = 1e-6,
     atol: float = 1e-8,
     max_step: float = math.inf,
+    max_rhs: int = MAX_RHS,
     log_dt: float | None = None,
     log: Iterable[str] | None = None,
     breakpoints: Iterable[float] = (),
@@ -274,18 +285,25 @@ def simulate_batch(
     """
     model = system.build() if isinstance(system, Diagram) else system
     settings = RunSettings(solver, t_start, t_end, dt, rtol, atol, max_step, log_dt,
-                           tuple(breakpoints)).check()
+                           tuple(breakpoints), max_rhs=max_rhs).check()
     size = _batch_size(n, params, x0, model)
     P = variant_params(model, size, params, inputs)
     X0 = variant_states(model, size, x0)
     plan, fast_meta = choose_path(model, fast, solver)
     log = None if log is None else list(log)
     wall0 = _time.perf_counter()
-    if plan is not None or size < min_batch:
+    guards = bool(model.plan.n_guards)
+    if plan is not None or size < min_batch or guards:
+        # Zero-crossing events happen at different times in each variant: with guards,
+        # the variants run one by one (sample times alone never force this).
         results, errors = _one_by_one(model, P, X0, settings, log, progress, plan, fast_meta,
                                       on_variant)
-        meta = {"path": "compiled" if plan is not None else "plain, one by one (small batch)",
-                "batch": size, "fast_path": fast_meta}
+        path = ("compiled" if plan is not None else "plain, one by one (guards: events at "
+                "each variant's own times)" if guards else "plain, one by one (small batch)")
+        meta = {"path": path, "batch": size, "fast_path": fast_meta}
+        if guards:
+            meta["one_by_one"] = ("the diagram has zero-crossing guards: each variant runs "
+                                  "alone, so that its events are located at its own times")
     else:
         results, errors, meta = _batched(model, P, X0, settings, log, progress, fast_meta,
                                          on_variant)
@@ -320,6 +338,25 @@ def _one_by_one(model: CompiledModel, P: np.ndarray, X0: np.ndarray, settings: R
     return results, errors
 
 
+def batch_hit(model: CompiledModel, P: np.ndarray) -> Any:
+    """``hit(t, Xflat, due)`` over a batch: each variant's column of the flat row-major
+    (n_states, N) state through the plain plan's hit bound to that variant's parameters
+    (hits are rare next to right-hand-side evaluations; sample times never force the
+    variants to run one by one)."""
+    hits = [model.bind(P[j].copy()).hit for j in range(P.shape[0])]
+    n, size = model.n_states, P.shape[0]
+
+    def hit(t: float, Xflat: np.ndarray, due: np.ndarray) -> np.ndarray:
+        X = Xflat.reshape(n, size)
+        for j, h in enumerate(hits):
+            col = X[:, j].copy()
+            h(t, col, due)
+            X[:, j] = col
+        return Xflat
+
+    return hit
+
+
 def _batched(model: CompiledModel, P: np.ndarray, X0: np.ndarray, settings: RunSettings,
              log: list[str] | None, progress: Progress | None, fast_meta: dict[str, Any],
              on_variant: OnVariant | None = None
@@ -327,7 +364,7 @@ def _batched(model: CompiledModel, P: np.ndarray, X0: np.ndarray, settings: RunS
                         dict[str, Any]]:
     """The batched plain path; on any failure, the variants one by one."""
     size = P.shape[0]
-    times = settings.times(batch_breakpoints(model, P))
+    times = settings.times(batch_breakpoints(model, P), model.plan.rates)
     t0, t1 = times.t0, times.t1
     keep, signals = log_layout(model, log)
     build0 = _time.perf_counter()
@@ -341,14 +378,19 @@ def _batched(model: CompiledModel, P: np.ndarray, X0: np.ndarray, settings: RunS
     flat_keep = (kidx[:, None] * size + np.arange(size)[None, :]).reshape(-1)
     Xflat = np.ascontiguousarray(X0.T).reshape(-1)
     traj = Trajectory()
+    hit = batch_hit(model, P) if model.plan.hybrid else None
+    if hit is not None:
+        meta["hits"] = "per variant (the plain plan's hit on each variant's column)"
     wall0 = _time.perf_counter()
     try:
         if settings.fixed_step:
             integrate_fixed(bplan.rhs_into, bplan.outputs, Xflat, times, settings, flat_keep,
-                            progress, traj)
+                            progress, traj, hit)
         else:
+            cidx = model.plan.layout.continuous_index  # variant j of state i: i * size + j
             integrate_adaptive(bplan.rhs, bplan.outputs, Xflat, times, settings, flat_keep,
-                               progress, traj)
+                               progress, traj, hit=hit, continuous=None if cidx is None else (
+                                   cidx[:, None] * size + np.arange(size)).reshape(-1))
     except (NonFinite, KernelFault, SolverFailure) as exc:
         # Some variant failed (or the shared step size collapsed because of one): each
         # variant alone, so that the failure is diagnosed and recorded where it belongs.

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from blocksim.errors import DiagramError
+from blocksim.run.hits import hit_schedule, hit_tolerance, snap_to_hits
 from blocksim.run.solvers import ADAPTIVE, FIXED_STEP, SOLVERS, time_grid
 
 #: Default number of logged samples when no log interval is given.
@@ -31,6 +32,14 @@ MAX_SAMPLES = 10**6
 #: Smallest step, log interval or horizon relative to the largest time of the run: below
 #: it ``t + dt`` is hardly distinguishable from ``t`` in floating point.
 TIME_RESOLUTION = 1e-12
+#: Default evaluation budget of an adaptive run (``max_rhs``): right-hand-side evaluations,
+#: a tenth of :data:`MAX_STEPS`. An adaptive solver whose step keeps shrinking (a fast
+#: oscillation, a stiff mode) otherwise never finishes. 10^6 evaluations take about 20 s on
+#: the plain path of a small diagram (about 20 µs each with scipy's solver) and 6 times what
+#: the AHV main job's 300 s run needs (160,000).
+MAX_RHS = MAX_STEPS // 10
+#: The largest budget ``max_rhs`` may be set to (100 times :data:`MAX_STEPS`).
+MAX_RHS_LIMIT = 100 * MAX_STEPS
 
 
 class SettingError(DiagramError):
@@ -61,6 +70,9 @@ class RunSettings:
         log_dt: interval of logged samples; ``None``: about :data:`DEFAULT_SAMPLES` over the
             horizon (a multiple of ``dt`` for fixed step).
         breakpoints: extra times at which integration restarts (blocks add their own).
+        max_rhs: adaptive solvers only: the most right-hand-side evaluations the run may
+            make (default :data:`MAX_RHS`); past it the run stops as failed, its samples
+            kept, with a message naming the solver, the time reached and the step size.
     """
 
     solver: str = "rk4"
@@ -72,6 +84,12 @@ class RunSettings:
     max_step: float = math.inf
     log_dt: float | None = None
     breakpoints: tuple[float, ...] = field(default_factory=tuple)
+    #: Zero-crossing events: the time tolerance of their location, and the chattering
+    #: limit (more than ``max_chatter`` events within ``chatter_window`` s stops the run).
+    event_tol: float = 1e-10
+    max_chatter: int = 100
+    chatter_window: float = 1e-6
+    max_rhs: int = MAX_RHS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "breakpoints", tuple(float(b) for b in self.breakpoints))
@@ -109,9 +127,18 @@ class RunSettings:
                 raise SettingError(name, f"{name} must be finite, got {v!r}")
             if name in ("dt", "rtol", "atol", "max_step", "log_dt") and not v > 0:
                 raise SettingError(name, f"{name} must be positive, got {v!r}")
+        for name in ("event_tol", "chatter_window"):
+            v = getattr(self, name)
+            if not _is_number(v) or not (math.isfinite(v) and v > 0):
+                raise SettingError(name, f"{name} must be a finite positive number, got {v!r}")
+        if not (_is_number(self.max_chatter) and float(self.max_chatter).is_integer()
+                and self.max_chatter >= 1):
+            raise SettingError("max_chatter", f"max_chatter must be a whole number >= 1, got "
+                                              f"{self.max_chatter!r}")
         for b in self.breakpoints:
             if not math.isfinite(b):
                 raise SettingError("breakpoints", f"breakpoints must be finite, got {b!r}")
+        self._check_budget()
         if self.t_end is None:
             if horizon:
                 raise SettingError("t_end", "no horizon: t_end is not set")
@@ -155,6 +182,15 @@ class RunSettings:
             raise SettingError("log_dt", f"log_dt ({log_dt!r}) is below the time resolution at "
                                          f"t = {max(abs(t0), abs(t1))!r} s")
 
+    def _check_budget(self) -> None:
+        v = self.max_rhs
+        if not (_is_number(v) and math.isfinite(v) and float(v).is_integer()):
+            raise SettingError("max_rhs", f"max_rhs must be a whole number of evaluations, "
+                                          f"got {v!r}")
+        if not 1 <= v <= MAX_RHS_LIMIT:
+            raise SettingError("max_rhs", f"max_rhs must be between 1 and {MAX_RHS_LIMIT:.0e} "
+                                          f"(MAX_RHS_LIMIT) evaluations, got {v!r}")
+
     @staticmethod
     def _check_step(name: str, step: float, span: float, res: float) -> None:
         if span / step > MAX_STEPS:
@@ -166,6 +202,11 @@ class RunSettings:
         if step < res:
             raise SettingError(name, f"{name} ({step!r}) is below the time resolution of "
                                      f"the horizon's times ({res!r} s)")
+
+    def step_floor(self) -> float:
+        """The smallest step an adaptive run may take: :data:`TIME_RESOLUTION` times the
+        largest time of the run. Needs ``t_end``."""
+        return TIME_RESOLUTION * max(abs(float(self.t_start)), abs(float(self.t_end)))
 
     def log_interval(self) -> float:
         """The log interval a run uses: ``log_dt``, or by default about
@@ -182,6 +223,8 @@ class RunSettings:
             kw["dt"] = self.dt
         else:
             kw.update(rtol=self.rtol, atol=self.atol, max_step=self.max_step)
+            if self.max_rhs != MAX_RHS:
+                kw["max_rhs"] = int(self.max_rhs)
         return kw
 
     def describe(self) -> str:
@@ -197,12 +240,17 @@ class RunSettings:
                 **({"dt": self.dt} if self.fixed_step
                    else {"rtol": self.rtol, "atol": self.atol})}
 
-    def times(self, block_breakpoints: Iterable[float]) -> RunTimes:
-        """The run's time points, with the blocks' breakpoints added to :attr:`breakpoints`."""
+    def times(self, block_breakpoints: Iterable[float], rates: Sequence[Any] = ()) -> RunTimes:
+        """The run's time points, with the blocks' breakpoints added to :attr:`breakpoints`
+        and the sample hits of ``rates`` (:mod:`blocksim.run.hits`; a rate with more hits
+        than :data:`MAX_STEPS` is refused, naming its blocks)."""
         t0, t1 = float(self.t_start), float(self.t_end)
         bps = sorted({b for b in [*block_breakpoints, *self.breakpoints] if t0 < b < t1})
         log_dt, t_log = sampling(t0, t1, self.solver, self.dt, self.log_dt)
-        return RunTimes(t0, t1, tuple(bps), log_dt, t_log)
+        hits, due = hit_schedule(rates, t0, t1)
+        if len(hits):
+            t_log = snap_to_hits(t_log, hits, hit_tolerance(rates))
+        return RunTimes(t0, t1, tuple(bps), log_dt, t_log, hits, due)
 
 
 def log_interval(t0: float, t1: float, solver: str, dt: float, log_dt: float | None) -> float:
@@ -238,18 +286,25 @@ class RunTimes:
     breakpoints: tuple[float, ...]
     log_dt: float
     t_log: np.ndarray
+    #: sample hit times and their due flags (:func:`blocksim.run.hits.hit_schedule`)
+    hits: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    due: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=np.int64))
 
     @property
     def pieces(self) -> list[tuple[float, float]]:
-        """The intervals between breakpoints (integration restarts at each)."""
-        edges = [self.t0, *self.breakpoints, self.t1]
+        """The intervals between breakpoints and sample hits (integration restarts at
+        each)."""
+        inner = self.hits[(self.hits > self.t0) & (self.hits < self.t1)].tolist()
+        edges = [self.t0, *sorted({*self.breakpoints, *inner}), self.t1] if inner else [
+            self.t0, *self.breakpoints, self.t1]
         return list(zip(edges[:-1], edges[1:], strict=True))
 
     def fixed_grid(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fixed-step grid (steps of ``dt`` plus breakpoints and log times), the mask of
         the steps whose start is logged, and each step's last evaluation time: its end, or
         just before it when the end is a breakpoint (the next piece sees the switch)."""
-        grid = time_grid(self.t0, self.t1, dt, [*self.breakpoints, *self.t_log.tolist()])
+        grid = time_grid(self.t0, self.t1, dt, [*self.breakpoints, *self.t_log.tolist(),
+                                                *self.hits.tolist()])
         # Each log time is a grid point up to round-off (time_grid merged it with its
         # neighbour: 0.05*3 and 0.001*150 differ in the last bit), so mark the nearest
         # grid point rather than testing exact membership, which dropped samples.
@@ -259,10 +314,9 @@ class RunTimes:
         log_mask = np.zeros(len(grid) - 1, dtype=bool)
         log_mask[near[near < len(grid) - 1]] = True
         t_hi_of = grid[1:].copy()
-        ends = set(self.breakpoints)
-        for i in range(len(grid) - 1):
-            if grid[i + 1] in ends:
-                t_hi_of[i] = math.nextafter(grid[i + 1], -math.inf)
+        if self.breakpoints:  # vectorised: a Python loop over a 300 000-step grid took 0.2 s
+            at = np.flatnonzero(np.isin(t_hi_of, np.asarray(self.breakpoints, dtype=float)))
+            t_hi_of[at] = np.nextafter(t_hi_of[at], -np.inf)
         return grid, log_mask, t_hi_of
 
 
@@ -294,7 +348,8 @@ def file_table(settings: RunSettings) -> dict[str, Any]:
         list(getattr(settings, f.name)) if f.name == "breakpoints" else getattr(settings, f.name))
         for f in dataclasses.fields(settings)}
 
-__all__ = ["ADAPTIVE", "DEFAULT_SAMPLES", "FILE_KEYS", "FIXED_STEP", "MAX_SAMPLES", "MAX_STEPS",
+__all__ = ["ADAPTIVE", "DEFAULT_SAMPLES", "FILE_KEYS", "FIXED_STEP", "MAX_RHS", "MAX_RHS_LIMIT",
+           "MAX_SAMPLES", "MAX_STEPS",
            "SETTING_NAMES", "SOLVERS", "TIME_RESOLUTION", "RunSettings", "RunTimes",
            "SettingError", "file_table", "from_file_keys", "log_interval", "sampling",
            "settings_from"]

@@ -15,13 +15,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blocksim.analysis.jacobian import solver_jacobian
 from blocksim.errors import SimulationError
 from blocksim.model.diagram import Diagram
 from blocksim.run.context import RunContext
 from blocksim.run.diagnosis import RUN_FAILURES, explain_failure
+from blocksim.run.events import Chattering, chattering_error, run_with_events
 from blocksim.run.paths import FastMode, choose_path
 from blocksim.run.results import SimulationResult
-from blocksim.run.settings import DEFAULT_SAMPLES, RunSettings, RunTimes
+from blocksim.run.settings import DEFAULT_SAMPLES, MAX_RHS, RunSettings, RunTimes
 from blocksim.run.solvers import Progress, Trajectory, integrate_adaptive, integrate_fixed
 
 if TYPE_CHECKING:
@@ -38,6 +40,7 @@ def simulate(
     rtol: float = 1e-6,
     atol: float = 1e-8,
     max_step: float = math.inf,
+    max_rhs: int = MAX_RHS,
     log_dt: float | None = None,
     log: Iterable[str] | None = None,
     x0: Mapping[str, Sequence[float]] | np.ndarray | None = None,
@@ -59,6 +62,9 @@ def simulate(
         params: parameter values ``{"block.param": value}`` for this run only.
         inputs: constant values of top-level exposed inputs for this run.
         breakpoints: extra times at which integration restarts (block breakpoints are added).
+        max_rhs: adaptive solvers: the most right-hand-side evaluations of the run
+            (default :data:`~blocksim.run.settings.MAX_RHS`); past it the run fails with the
+            solver, the time reached and the step size named.
         progress: called now and then with the current time.
         fast: ``"auto"`` runs the compiled fast path (:mod:`blocksim.backends.numba`) when numba is
             installed and every block compiles, else the plain path; ``True`` requires it;
@@ -75,7 +81,7 @@ def simulate(
     """
     model = system.build() if isinstance(system, Diagram) else system
     settings = RunSettings(solver, t_start, t_end, dt, rtol, atol, max_step, log_dt,
-                           tuple(breakpoints)).check()
+                           tuple(breakpoints), max_rhs=max_rhs).check()
     ctx = model.context(params, inputs, x0)
     plan, fast_meta = choose_path(model, fast, solver)
     return run_context(model, ctx, settings, log, progress, plan, fast_meta)
@@ -88,7 +94,7 @@ def run_context(model: CompiledModel, ctx: RunContext, settings: RunSettings,
     compiled ``plan`` (a :class:`~blocksim.backends.numba.plan.FastPlan`) or, when it is
     ``None``, on the plain path."""
     P, X0 = ctx.P, np.array(ctx.x0)
-    times = settings.times(model.breakpoints(P))
+    times = settings.times(model.breakpoints(P), model.plan.rates)
     keep, signals = log_layout(model, log)
     meta = base_meta(model, settings, times, fast_meta)
     wall0 = _time.perf_counter()
@@ -96,33 +102,45 @@ def run_context(model: CompiledModel, ctx: RunContext, settings: RunSettings,
     error: SimulationError | None = None
     try:
         fns = plan.bind(P) if plan is not None else model.bind(P)
-        if settings.fixed_step:
+        hit = fns.hit if model.plan.hybrid else None
+        if model.plan.n_guards:
+            run_with_events(model.plan, fns, P, X0, times, settings, keep, traj, hit)
+        elif settings.fixed_step:
             if plan is not None:
                 fns.integrate_fixed(X0, times, settings, keep, progress, traj)
             else:
                 integrate_fixed(fns.rhs_into, fns.outputs, X0, times, settings, keep, progress,
-                                traj)
+                                traj, hit)
         # traj is passed in so that a failure keeps the samples computed before it.
         elif plan is not None and settings.solver == "RK45" and plan.rk45_applies(settings):
             fns.integrate_rk45(X0, times, settings, keep, progress, traj)
         elif plan is not None:
             integrate_adaptive(fns.rhs_checked, fns.outputs, X0, times, settings, keep,
-                               progress, traj, rhs_checks_finite=True)
+                               progress, traj, rhs_checks_finite=True, hit=hit,
+                               jac=solver_jacobian(model.plan, P, settings.solver),
+                               continuous=model.plan.layout.continuous_index)
         else:
             integrate_adaptive(fns.rhs, fns.outputs, X0, times, settings, keep, progress,
-                               traj)
+                               traj, hit=hit, jac=solver_jacobian(model.plan, P,
+                                                                   settings.solver),
+                               continuous=model.plan.layout.continuous_index)
     except RUN_FAILURES as e:
         error = explain_failure(model, P, e, traj.t[-1] if traj.t else times.t0)
+    except Chattering as e:
+        error = chattering_error(model.source, e, traj.t[-1] if traj.t else times.t0)
     wall = _time.perf_counter() - wall0
     meta.update(wall_time=wall, n_rhs=traj.n_rhs, n_steps=traj.n_steps,
                 status="ok" if error is None else "failed")
+    if model.plan.n_guards:
+        meta["events"] = len(traj.events)
     if error is not None:
         meta["error"] = str(error)
     ny = len(keep) if keep is not None else model.n_outputs
     result = SimulationResult(
         np.array(traj.t), np.array(traj.Y).reshape(len(traj.t), ny),
         np.array(traj.X).reshape(len(traj.t), model.n_states), signals,
-        {k: (v.start, v.stop) for k, v in model.state_slices.items()}, model.state_names, meta)
+        {k: (v.start, v.stop) for k, v in model.state_slices.items()}, model.state_names, meta,
+        traj.events)
     if error is not None:
         error.result = result
         raise error

@@ -15,17 +15,15 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.integrate import BDF, DOP853, LSODA, RK23, RK45, Radau
 
 from blocksim.backends.interpreter import raises_for_non_finite
+from blocksim.run.hits import nearest_rows
 
 if TYPE_CHECKING:
     from blocksim.run.settings import RunSettings, RunTimes
 
 FIXED_STEP = ("rk4", "euler")
 ADAPTIVE = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
-_ADAPTIVE_CLASSES = {"RK45": RK45, "RK23": RK23, "DOP853": DOP853, "Radau": Radau,
-                     "BDF": BDF, "LSODA": LSODA}
 SOLVERS = FIXED_STEP + ADAPTIVE
 
 Progress = Callable[[float], None]
@@ -36,9 +34,11 @@ class NonFinite(Exception):
     """Raised inside an integration when a state or derivative is NaN or infinite."""
 
     def __init__(self, t: float, x_good: np.ndarray, t_good: float,
-                 x_bad: np.ndarray | None = None):
+                 x_bad: np.ndarray | None = None, due: np.ndarray | None = None):
         super().__init__(t)
         self.t, self.x_good, self.t_good = t, x_good, t_good
+        #: for a value produced at a sample hit: its due flags (``x_good``: the state before)
+        self.due = due
         #: the state the failing evaluation was made at (an RK stage, a Newton iterate), if
         #: it differs from ``x_good``: the value may come from the state, not from the time
         self.x_bad = x_bad
@@ -48,9 +48,12 @@ class KernelFault(Exception):
     """A block function raised inside an integration; ``t``/``x`` say where."""
 
     def __init__(self, t: float, x: np.ndarray, exc: BaseException,
-                 candidates: list[tuple[float, np.ndarray]] | None = None):
+                 candidates: list[tuple[float, np.ndarray]] | None = None,
+                 due: np.ndarray | None = None):
         super().__init__(f"{type(exc).__name__}: {exc}")
         self.t, self.x, self.exc = t, x, exc
+        #: for a kernel that raised at a sample hit: its due flags (``x``: the state before)
+        self.due = due
         #: (time, state) pairs at which the failing evaluation may have happened
         self.candidates = candidates or [(t, x)]
 
@@ -63,6 +66,30 @@ class SolverFailure(Exception):
         self.t, self.x = t, x
 
 
+def budget_failure(method: str, settings: RunSettings, spent: int, t: float, h: float,
+                   inside: bool, x: np.ndarray) -> SolverFailure | None:
+    """The :class:`SolverFailure` of an adaptive run that has made more than
+    ``settings.max_rhs`` right-hand-side evaluations (``spent``) or whose last step ``h``,
+    ending at ``t`` ``inside`` a piece (not clipped at its end), fell below the run's time
+    resolution (:meth:`~blocksim.run.settings.RunSettings.step_floor`); ``None`` if neither.
+    """
+    floor = settings.step_floor()
+    cause = ("the solution changes faster than the solver can follow (a fast oscillation, a "
+             "stiff mode): check the model or choose another solver")
+    if spent > settings.max_rhs:
+        why = (f"it made {spent} right-hand-side evaluations, more than its budget max_rhs = "
+               f"{settings.max_rhs}; its last step was {h:.3g} s. If the step keeps "
+               f"shrinking, {cause}; raise max_rhs ([solver] max_rhs, --max-rhs) if the run "
+               "needs more evaluations")
+    elif inside and 0.0 < h < floor:
+        why = (f"the step size fell to {h:.3g} s, below the time resolution of the run "
+               f"({floor:.3g} s), after {spent} right-hand-side evaluations: {cause}")
+    else:
+        return None
+    return SolverFailure(f"{method} stopped at t = {t:.10g} s: {why}", t,
+                         np.array(x, dtype=float))
+
+
 @dataclass
 class Trajectory:
     """What an integrator produced: log times, states and outputs at those times."""
@@ -72,6 +99,8 @@ class Trajectory:
     Y: list[np.ndarray] = field(default_factory=list)
     n_rhs: int = 0
     n_steps: int = 0
+    #: zero-crossing events ``(t, block, guard)`` (:mod:`blocksim.run.events`)
+    events: list[tuple[float, str, str]] = field(default_factory=list)
 
 
 def time_grid(t0: float, t1: float, dt: float, extra: list[float]) -> np.ndarray:
@@ -88,6 +117,20 @@ def time_grid(t0: float, t1: float, dt: float, extra: list[float]) -> np.ndarray
     return grid
 
 
+def apply_hit(hit: Callable, t: float, X: np.ndarray, due: np.ndarray) -> None:
+    """``hit(t, X, due)`` in place; a non-finite result or a raising kernel becomes
+    :class:`NonFinite` / :class:`KernelFault` carrying ``due`` and the state before."""
+    x_pre = X.copy()
+    try:
+        hit(t, X, due)
+    except Exception as exc:
+        if raises_for_non_finite(exc):
+            raise NonFinite(t, x_pre, t, due=due) from exc
+        raise KernelFault(t, x_pre, exc, due=due) from exc
+    if not np.isfinite(X).all():
+        raise NonFinite(t, x_pre, t, due=due)
+
+
 def integrate_fixed(
     rhs_into: Callable,
     outputs: Callable,
@@ -97,13 +140,18 @@ def integrate_fixed(
     keep: np.ndarray | None,
     progress: Progress | None = None,
     traj: Trajectory | None = None,
+    hit: Callable | None = None,
 ) -> Trajectory:
     """Fixed-step integration with ``settings.solver`` over the grid of ``times`` (steps of
-    ``settings.dt`` plus breakpoints and log times), logging at the log times.
+    ``settings.dt`` plus breakpoints, log times and sample hits), logging at the log times.
 
-    Steps whose end is a breakpoint evaluate their last stage just before it.
+    Steps whose end is a breakpoint evaluate their last stage just before it. With ``hit``
+    (a plan with sample rates), ``hit(t, X, due)`` is applied at each grid point that is a
+    sample hit, before that point's sample is logged and the next step taken.
     """
     grid, log_mask, t_hi_of = times.fixed_grid(settings.dt)
+    rows = nearest_rows(grid, times.hits) if hit is not None else None
+    due_of = times.due
     method = settings.solver
     traj = traj or Trajectory()
     n = x0.size
@@ -120,6 +168,8 @@ def integrate_fixed(
             h = float(grid[i + 1]) - t
             t_hi = float(t_hi_of[i])
             Y = None
+            if rows is not None and rows[i] >= 0:
+                apply_hit(hit, t, X, due_of[rows[i]])
             rhs_into(t, X, k1)
             if log_mask[i]:
                 Y = outputs(t, X)
@@ -163,7 +213,7 @@ def integrate_fixed(
                 if now - last_report > 0.25:
                     progress(t)
                     last_report = now
-    except (NonFinite, KeyboardInterrupt):
+    except (NonFinite, KernelFault, KeyboardInterrupt):
         raise
     except Exception as exc:  # a block function raised: say where, keep what was computed
         # The failing call was one of this step's stages: offer each to the diagnosis.
@@ -173,6 +223,8 @@ def integrate_fixed(
     traj.n_rhs += nsteps * stages
     traj.n_steps += nsteps
     t_end = float(grid[-1])
+    if rows is not None and rows[-1] >= 0:
+        apply_hit(hit, t_end, X, due_of[rows[-1]])
     Y = outputs(t_end, X)
     if not isfinite(Y).all():
         raise NonFinite(t_end, X.copy(), float(grid[-2]))
@@ -206,6 +258,77 @@ def first_bad_stage(rhs_into: Callable, method: str, t: float, h: float, t_hi: f
     return t + h, None
 
 
+def checked_rhs(rhs: Callable, b: float, last: list,
+                rhs_checks_finite: bool = False) -> Callable[[float, np.ndarray], np.ndarray]:
+    """``rhs(t, x)`` for scipy's solvers inside a piece ending at ``b`` (time clamped just
+    below ``b``), raising :class:`NonFinite` for a NaN/Inf state or derivative and
+    :class:`KernelFault` for a raising block function. ``last``: ``[t, x]`` of the last
+    accepted step (updated by the caller), the good point a failure reports. With
+    ``rhs_checks_finite``, ``rhs`` itself returns ``None`` for a non-finite value."""
+    b_minus = math.nextafter(b, -math.inf)
+    isfinite = np.isfinite
+
+    def fun(t: float, x: np.ndarray) -> np.ndarray:
+        try:
+            d = rhs(t if t < b else b_minus, x)
+        except Exception as exc:  # a block function raised: say where
+            if raises_for_non_finite(exc):  # math.sin(inf): a value, narrowed down
+                raise NonFinite(t, last[1].copy(), last[0], x.copy()) from exc
+            raise KernelFault(t, x.copy(), exc) from exc
+        if rhs_checks_finite:
+            bad = d is None
+        else:
+            # One sum of squares is finite when every element is (two dot products cost
+            # a third of two isfinite reductions); if it is not, the exact test decides,
+            # since a sum of large finite squares may overflow too.
+            bad = not (_isfinite1(d.dot(d) + x.dot(x))
+                       or (isfinite(d).all() and isfinite(x).all()))
+        if bad:
+            raise NonFinite(t, last[1].copy(), last[0], x.copy())
+        return d
+    return fun
+
+
+def sample_logger(outputs: Callable, keep: np.ndarray | None, traj: Trajectory, last: list,
+                  b: float = math.inf) -> Callable[[float, np.ndarray], None]:
+    """``log(t, x)``: append the sample ``(t, x, outputs(t, x))`` to ``traj`` (outputs
+    evaluated just below ``b`` at ``t >= b``, the end of a piece that is not the last);
+    a raising block function is a :class:`KernelFault`, a non-finite output a
+    :class:`NonFinite` (``last``: ``[t, x]`` of the last good point)."""
+    b_minus = math.nextafter(b, -math.inf) if math.isfinite(b) else b
+    isfinite = np.isfinite
+
+    def log(tk: float, xk: np.ndarray) -> None:
+        try:
+            Y = outputs(tk if tk < b else b_minus, xk)
+        except Exception as exc:
+            if raises_for_non_finite(exc):
+                raise NonFinite(tk, np.array(xk, dtype=float), last[0]) from exc
+            raise KernelFault(tk, np.array(xk, dtype=float), exc) from exc
+        if not isfinite(Y).all():
+            # A non-finite output (even one no state depends on) stops the run too.
+            raise NonFinite(tk, np.array(xk, dtype=float), last[0])
+        traj.t.append(tk)
+        traj.X.append(np.array(xk, dtype=float))
+        traj.Y.append(Y.copy() if keep is None else Y[keep])
+    return log
+
+
+def narrowed(solver_class: type, fun: Callable, solver: object, exc: NonFinite, b: float,
+             max_step: float, opts: dict) -> object:
+    """After a trial stage of ``solver`` met NaN/Inf (``exc``) somewhere in (its last
+    accepted step, ``exc.t``]: a solver restarted from the last accepted state with steps an
+    eighth of that gap. This locates the failure time (and logs every sample before it) in
+    a few rounds, or steps around a value met only while overshooting; the caller restores
+    normal steps once past ``exc.t``. Re-raises ``exc`` when the gap is negligible."""
+    t_ok, gap = float(solver.t), float(exc.t) - float(solver.t)
+    if not gap > 1e-9 * max(1.0, abs(t_ok)):
+        raise exc
+    h = gap / 8.0
+    return solver_class(fun, t_ok, solver.y.copy(), b, first_step=h,
+                        max_step=min(max_step, h), **opts)
+
+
 def integrate_adaptive(
     rhs: Callable,
     outputs: Callable,
@@ -216,6 +339,9 @@ def integrate_adaptive(
     progress: Progress | None = None,
     traj: Trajectory | None = None,
     rhs_checks_finite: bool = False,
+    hit: Callable | None = None,
+    jac: dict | None = None,
+    continuous: np.ndarray | None = None,
 ) -> Trajectory:
     """Adaptive integration with scipy's solver ``settings.solver`` (the ones ``solve_ivp``
     uses: ``rtol``, ``atol``, ``max_step`` from ``settings``), piece by piece between the
@@ -228,58 +354,48 @@ def integrate_adaptive(
     With ``rhs_checks_finite``, ``rhs(t, x)`` itself returns ``None`` when ``x`` or ``x'`` is
     not finite (the compiled path checks in its own loop, for a fraction of the cost of two
     numpy reductions per evaluation).
+
+    With ``hit`` (a plan with sample rates) the sample hits are ends of pieces and
+    ``hit(t, X, due)`` is applied at each before its sample is logged.
+
+    ``jac``: the implicit solvers' Jacobian options (``jac``, ``jac_sparsity``), passed to
+    the solver class as they are.
+
+    ``continuous``: the indices of the continuous states of a hybrid diagram
+    (:attr:`~blocksim.plan.layout.Layout.continuous_index`): the solver integrates those
+    only and measures its error over them (:mod:`blocksim.run.partial`); ``None``: all.
     """
+    from blocksim.run.partial import continuous_part
+
+    part = continuous_part(continuous)
     pieces, t_log = times.pieces, times.t_log
+    hit_at = ({float(th): r for r, th in enumerate(times.hits)} if hit is not None else {})
     method, rtol, atol, max_step = settings.solver, settings.rtol, settings.atol, settings.max_step
     traj = traj if traj is not None else Trajectory()
     X = x0.copy()
     last = [pieces[0][0], x0.copy()]
-    isfinite = np.isfinite
-    solver_class = _ADAPTIVE_CLASSES[method]
+    import scipy.integrate  # here, not at import: loading a diagram need not load scipy
+
+    solver_class = getattr(scipy.integrate, method)
     last_report = _time.perf_counter()
     for j, (a, b) in enumerate(pieces):
-        b_minus = math.nextafter(b, -math.inf)
         final = j == len(pieces) - 1
+        if a in hit_at:
+            apply_hit(hit, a, X, times.due[hit_at[a]])
+        # a hit at the end: its sample is logged after the loop, once the hit is applied
+        final_log = final and b not in hit_at
 
-        def fun(t: float, x: np.ndarray, _b=b, _bm=b_minus) -> np.ndarray:
-            try:
-                d = rhs(t if t < _b else _bm, x)
-            except Exception as exc:  # a block function raised: say where
-                if raises_for_non_finite(exc):  # math.sin(inf): a value, narrowed down
-                    raise NonFinite(t, last[1].copy(), last[0], x.copy()) from exc
-                raise KernelFault(t, x.copy(), exc) from exc
-            if rhs_checks_finite:
-                bad = d is None
-            else:
-                # One sum of squares is finite when every element is (two dot products cost
-                # a third of two isfinite reductions); if it is not, the exact test decides,
-                # since a sum of large finite squares may overflow too.
-                bad = not (_isfinite1(d.dot(d) + x.dot(x))
-                           or (isfinite(d).all() and isfinite(x).all()))
-            if bad:
-                raise NonFinite(t, last[1].copy(), last[0], x.copy())
-            return d
+        fun = part.wrap(checked_rhs(rhs, b, last, rhs_checks_finite), X)
+        log = sample_logger(outputs, keep, traj, last, b if not final else math.inf)
 
-        def log(tk: float, xk: np.ndarray, _b=b, _bm=b_minus, _final=final) -> None:
-            try:
-                Y = outputs(tk if (tk < _b or _final) else _bm, xk)
-            except Exception as exc:
-                raise KernelFault(tk, np.array(xk), exc) from exc
-            if not isfinite(Y).all():
-                # A non-finite output (even one no state depends on) stops the run too.
-                raise NonFinite(tk, xk.copy(), last[0])
-            traj.t.append(tk)
-            traj.X.append(xk.copy())
-            traj.Y.append(Y.copy() if keep is None else Y[keep])
-
-        mask = (t_log >= a) & ((t_log <= b) if final else (t_log < b))
+        mask = (t_log >= a) & ((t_log <= b) if final_log else (t_log < b))
         te = t_log[mask]
         k = 0
         while k < len(te) and te[k] <= a:
             log(float(te[k]), X)
             k += 1
-        opts = {"rtol": rtol, "atol": atol}
-        solver = solver_class(fun, a, X, b, max_step=max_step, **opts)
+        opts = {"rtol": rtol, "atol": atol, **part.jac(jac or {}, X)}
+        solver = solver_class(fun, a, part.part(X), b, max_step=max_step, **opts)
         nfev_done = 0
         t_resume = -math.inf  # where a narrowed-down restart gets its normal step size back
         try:
@@ -287,22 +403,13 @@ def integrate_adaptive(
                 try:
                     message = solver.step()
                 except NonFinite as e:
-                    # A trial stage met NaN/Inf somewhere in (last accepted step, e.t]. Restart
-                    # from the last accepted state with steps an eighth of that gap: this
-                    # locates the failure time (and logs every sample before it) in a few
-                    # rounds, or steps around a value met only while overshooting.
-                    t_ok, gap = float(solver.t), float(e.t) - float(solver.t)
-                    if not gap > 1e-9 * max(1.0, abs(t_ok)):
-                        raise
                     nfev_done += int(solver.nfev)
-                    h = gap / 8.0
-                    solver = solver_class(fun, t_ok, solver.y.copy(), b, first_step=h,
-                                          max_step=min(max_step, h), **opts)
+                    solver = narrowed(solver_class, fun, solver, e, b, max_step, opts)
                     t_resume = float(e.t)
                     continue
                 if solver.status == "failed":
                     raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {message}",
-                                        float(solver.t), solver.y.copy())
+                                        float(solver.t), part.full(solver.y, X).copy())
                 traj.n_steps += 1
                 if progress is not None:
                     now = _time.perf_counter()
@@ -310,14 +417,20 @@ def integrate_adaptive(
                         progress(float(solver.t))
                         last_report = now
                 t_new = float(solver.t)
-                last[0], last[1] = t_new, solver.y.copy()
+                y_new = part.full(solver.y, X)
+                last[0], last[1] = t_new, y_new.copy()
                 k_end = int(np.searchsorted(te, t_new, side="right"))
                 if k_end > k:
                     dense = solver.dense_output()
                     for tk in te[k:k_end]:
                         tk = float(tk)
-                        log(tk, solver.y if tk == t_new else np.asarray(dense(tk)))
+                        log(tk, y_new if tk == t_new else part.full(np.asarray(dense(tk)), X))
                     k = k_end
+                stop = budget_failure(method, settings, traj.n_rhs + nfev_done + int(solver.nfev),
+                                      t_new, float(solver.step_size or 0.0),
+                                      solver.status == "running", y_new)
+                if stop is not None:
+                    raise stop
                 if t_new > t_resume > -math.inf and solver.status == "running":
                     # Past the trouble without meeting it again: normal step sizes again.
                     nfev_done += int(solver.nfev)
@@ -326,9 +439,14 @@ def integrate_adaptive(
                     t_resume = -math.inf
         finally:
             traj.n_rhs += nfev_done + int(solver.nfev)
-        X = solver.y.copy()
+        X = part.full(solver.y, X).copy()
         last[0], last[1] = b, X.copy()
         if progress is not None:
             progress(b)
+    t1 = pieces[-1][1]
+    if t1 in hit_at:
+        apply_hit(hit, t1, X, times.due[hit_at[t1]])
+        if t_log.size and t_log[-1] == t1:
+            log(t1, X)
     return traj
 

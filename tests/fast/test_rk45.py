@@ -108,8 +108,10 @@ def test_simulate_uses_it_and_reports_progress(tdndo, monkeypatch):
     assert len(seen) > 10 and seen == sorted(seen) and seen[-1] == 20.0
 
 
-def test_a_step_too_small_fails_as_scipy_does():
-    # x' = x^2, x(0) = 1 blows up at t = 1: the steps shrink to nothing.
+def test_a_step_below_the_time_resolution_stops_both_paths_alike():
+    # x' = x^2, x(0) = 1 blows up at t = 1: the steps shrink to nothing. Both paths stop at
+    # the first step inside the horizon below the run's time resolution (long before
+    # scipy's own limit of 10 ulp), with the same message, counts and states.
     d = bs.Diagram("blowup")
     d.add("i", Integrator(x0=1.0))
     d.add("e", Expression("u * u", inputs={"u": 1}))
@@ -120,7 +122,7 @@ def test_a_step_too_small_fails_as_scipy_does():
         with pytest.raises(bs.SimulationError) as info:
             bs.simulate(model, 2.0, solver="RK45", log_dt=0.01, fast=fast)
         errs.append(info.value)
-    assert "Required step size is less than spacing between numbers" in str(errs[0])
+    assert "below the time resolution of the run" in str(errs[0])
     assert str(errs[0]) == str(errs[1])
     a, b = errs[0].result, errs[1].result
     assert (a.meta["n_rhs"], a.meta["n_steps"]) == (b.meta["n_rhs"], b.meta["n_steps"])

@@ -118,7 +118,8 @@ def test_ctrl_c_while_the_console_script_imports_the_cli(tmp_path, diagram, modu
 
 @pytest.mark.parametrize("module", ["numpy", "blocksim.files", "blocksim.run.simulate"])
 def test_ctrl_c_while_main_loads_the_engine(tmp_path, diagram, module):
-    # numpy, the file reader and the engine load inside main() (scipy only when a run needs it): exit 130 from there.
+    # numpy, the file reader and the engine load inside main() (scipy only if a run needs
+    # it): exit 130 from there.
     script = tmp_path / "drive.py"
     script.write_text(TRAP.format(module=module) + textwrap.dedent(f"""\
         from blocksim.cli import main

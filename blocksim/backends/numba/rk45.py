@@ -34,7 +34,15 @@ from typing import Any
 
 import numpy as np
 
-from blocksim.run.solvers import KernelFault, NonFinite, Progress, SolverFailure, Trajectory
+from blocksim.run.solvers import (
+    KernelFault,
+    NonFinite,
+    Progress,
+    SolverFailure,
+    Trajectory,
+    apply_hit,
+    budget_failure,
+)
 
 #: Accepted steps per call of the compiled loop (~15 ms for the AHV loop): between calls,
 #: Python hands the samples to the trajectory, reports progress and sees Ctrl-C.
@@ -49,12 +57,13 @@ SIG_RK45 = ("int64(float64[::1], boolean, int64, float64, int64, float64[::1], i
             "float64[:, ::1], float64[:, ::1], float64[::1], float64[::1])")
 
 # Slots of the float state array S and the integer state array I shared with the loop.
-S_T, S_H, S_B, S_BM, S_MAXSTEP, S_RTOL, S_ATOL, S_TF, S_TRES, S_TOLD, S_SQN = range(11)
+S_T, S_H, S_B, S_BM, S_MAXSTEP, S_RTOL, S_ATOL, S_TF, S_TRES, S_TOLD, S_SQN, S_FLOOR = range(12)
 I_NFEV, I_NSTEPS, I_LOGGED, I_NEXT, I_BUF, I_PHASE = range(6)
 # Which buffer holds the state of the evaluation in progress (for KernelFault / NonFinite).
 BUF_XS, BUF_YN, BUF_Y, BUF_YD = range(4)
 # What the loop returns.
-ST_RUNNING, ST_DONE, ST_NONFINITE, ST_LOG_NONFINITE, ST_TOO_SMALL, ST_PAST_TROUBLE = range(6)
+(ST_RUNNING, ST_DONE, ST_NONFINITE, ST_LOG_NONFINITE, ST_TOO_SMALL, ST_PAST_TROUBLE,
+ ST_BELOW_FLOOR) = range(7)
 
 # The helpers are inlined into rk45 (numba IR): a separate dispatcher that calls rhs or
 # outputs would link and compile their whole code once more.
@@ -137,6 +146,7 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
     DY = T[0, :n]
     R = T[1, :n]
     PV = T[2, :4]
+    CM = T[3, :n]  # 1 for a continuous state, 0 for a discrete or held one
     nte = te.shape[0]
     rtol = S[{S_RTOL}]
     atol = S[{S_ATOL}]
@@ -160,7 +170,7 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
             # scipy.integrate._ivp.common.select_initial_step, direction +1, order 4
             interval = abs(t_bound - t0)
             for m in range(n):
-                R[m] = Y[m] / (atol + abs(Y[m]) * rtol)
+                R[m] = Y[m] / (atol + abs(Y[m]) * rtol) * CM[m]
             d0 = math.sqrt(np.dot(R, R)) / sqn
             for m in range(n):
                 R[m] = F[m] / (atol + abs(Y[m]) * rtol)
@@ -276,6 +286,10 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
         for m in range(n):
             Y[m] = YN[m]
             F[m] = K[6, m]
+        if t_new - t_bound < 0 and h < S[{S_FLOOR}]:
+            # a step inside the piece below the run's time resolution: integrate_adaptive's
+            # budget_failure stops there too
+            return {ST_BELOW_FLOOR}
         if t_new - t_bound >= 0:
             return {ST_DONE}
         if S[{S_TRES}] > -math.inf and t_new > S[{S_TRES}]:
@@ -284,15 +298,35 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
 '''
 
 
+#: scipy's RK45 (Dormand-Prince 5(4)) tableau, ``scipy.integrate.RK45``'s C, A, B, E and P as
+#: Python floats (each repr round-trips): written out so that loading a compiled plan does not
+#: import scipy.integrate; tests/fast/test_rk45.py checks them against scipy's arrays.
+RK45_TABLEAU: dict[str, list] = {
+    "C": [0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.0],
+    "A": [[0.0, 0.0, 0.0, 0.0, 0.0], [0.2, 0.0, 0.0, 0.0, 0.0], [0.075, 0.225, 0.0, 0.0, 0.0],
+          [0.9777777777777777, -3.7333333333333334, 3.5555555555555554, 0.0, 0.0],
+          [2.9525986892242035, -11.595793324188385, 9.822892851699436, -0.2908093278463649,
+           0.0],
+          [2.8462752525252526, -10.757575757575758, 8.906422717743473, 0.2784090909090909,
+           -0.2735313036020583]],
+    "B": [0.09114583333333333, 0.0, 0.44923629829290207, 0.6510416666666666,
+          -0.322376179245283, 0.13095238095238096],
+    "E": [-0.0012326388888888888, 0.0, 0.0042527702905061394, -0.03697916666666667,
+          0.05086379716981132, -0.0419047619047619, 0.025],
+    "P": [[1.0, -2.8535800653862835, 3.0717434641059005, -1.1270175653862835],
+          [0.0, 0.0, 0.0, 0.0],
+          [0.0, 4.023133379230305, -6.249321565289, 2.675424484351598],
+          [0.0, -3.7324019615885042, 10.068970589843675, -5.685526961588504],
+          [0.0, 2.5548038301849423, -6.399112377351017, 3.5219323679207912],
+          [0.0, -1.3744241142186024, 3.272657752246729, -1.7672812570757455],
+          [0.0, 1.3824689317781436, -3.764937863556287, 2.382468931778144]],
+}
+
+
 def _tableau() -> str:
-    """scipy's RK45 coefficients as module constants (repr round-trips every float)."""
-    from scipy.integrate import RK45
-
-    def arr(name: str, a: np.ndarray) -> str:
-        return f"{name} = np.array({np.asarray(a, dtype=np.float64).tolist()!r})"
-
-    return "\n".join([arr("_RK45_C", RK45.C), arr("_RK45_A", RK45.A), arr("_RK45_B", RK45.B),
-                      arr("_RK45_E", RK45.E), arr("_RK45_P", RK45.P)])
+    """The RK45 coefficients as module constants (the same text the generated source has
+    always had, so compiled plans cached before stay valid)."""
+    return "\n".join(f"_RK45_{k} = np.array({RK45_TABLEAU[k]!r})" for k in "CABEP")
 
 
 def rk45_source() -> str:
@@ -339,18 +373,33 @@ def integrate_rk45(
     F, YN, XS, YD = (np.empty(n) for _ in range(4))
     K = np.empty((7, n))
     Q = np.empty((n, 4))
-    T = np.empty((3, max(n, 4)))
+    T = np.empty((4, max(n, 4)))
+    # The error norm counts the continuous states only (blocksim.run.partial): the others
+    # have zero derivative, so they add nothing to it but their count to its divisor and
+    # their values to the initial step's d0; CM masks d0, the divisor is sqrt(n_continuous).
+    cidx = run.plan.plan.layout.continuous_index
+    T[3, :n] = 1.0
+    if cidx is not None:
+        T[3, :n] = 0.0
+        T[3, cidx] = 1.0
+    n_norm = n if cidx is None else len(cidx)
     kidx = (np.arange(run.n_outputs, dtype=np.int64) if keep is None
             else np.ascontiguousarray(keep, dtype=np.int64))
     buffers = (XS, YN, Y, YD)
-    S = np.zeros(11)
+    S = np.zeros(12)
+    S[S_FLOOR] = settings.step_floor()
     I = np.zeros(6, dtype=np.int64)  # noqa: E741 (the loop's name for it)
-    S[S_RTOL], S[S_ATOL], S[S_SQN] = rtol, atol, n ** 0.5  # n ** 0.5: scipy's norm divisor
+    S[S_RTOL], S[S_ATOL], S[S_SQN] = rtol, atol, n_norm ** 0.5  # scipy's norm divisor
     max_step = float(max_step)
     last_report = _time.perf_counter()
+    hit = run.hit
+    hit_at = ({float(th): r for r, th in enumerate(times.hits)} if hit is not None else {})
     for j, (a, b) in enumerate(pieces):
         final = j == len(pieces) - 1
-        mask = (t_log >= a) & ((t_log <= b) if final else (t_log < b))
+        if a in hit_at:  # a sample hit: applied before the piece (and its sample at a)
+            apply_hit(hit, a, Y, times.due[hit_at[a]])
+        final_log = final and b not in hit_at
+        mask = (t_log >= a) & ((t_log <= b) if final_log else (t_log < b))
         te = np.ascontiguousarray(t_log[mask], dtype=np.float64)
         TLOG = np.empty(te.size)
         XLOG = np.empty((te.size, n))
@@ -378,6 +427,12 @@ def integrate_rk45(
                         traj.Y.extend(YLOG[flushed:logged].copy())
                         flushed = logged
                 start, first = 0, 0.0
+                if status in (ST_RUNNING, ST_DONE):  # the evaluation budget, per chunk
+                    stop = budget_failure("RK45", settings, traj.n_rhs + int(I[I_NFEV]) - nfev0,
+                                          float(S[S_T]), float(S[S_T] - S[S_TOLD]),
+                                          status == ST_RUNNING, Y)
+                    if stop is not None:
+                        raise stop
                 if status == ST_RUNNING:
                     if progress is not None:
                         now = _time.perf_counter()
@@ -404,6 +459,12 @@ def integrate_rk45(
                     start = 2
                 elif status == ST_LOG_NONFINITE:
                     raise NonFinite(float(S[S_TF]), YD.copy(), t_ok)
+                elif status == ST_BELOW_FLOOR:
+                    stop = budget_failure("RK45", settings, traj.n_rhs + int(I[I_NFEV]) - nfev0,
+                                          t_ok, float(S[S_T] - S[S_TOLD]), True, Y)
+                    if stop is None:  # pragma: no cover - the loop tested the same bound
+                        raise RuntimeError("compiled RK45 stopped below a floor it was not given")
+                    raise stop
                 elif status == ST_TOO_SMALL:
                     raise SolverFailure(f"RK45 failed at t = {t_ok:.6g} s: {TOO_SMALL_STEP}",
                                         t_ok, Y.copy())
@@ -414,4 +475,17 @@ def integrate_rk45(
             traj.n_steps += int(I[I_NSTEPS]) - steps0
         if progress is not None:
             progress(b)
+    t1 = pieces[-1][1]
+    if t1 in hit_at:  # a hit at the end: applied, then its sample logged
+        apply_hit(hit, t1, Y, times.due[hit_at[t1]])
+        if t_log.size and t_log[-1] == t1:
+            try:
+                out = run.outputs(t1, Y)
+            except Exception as exc:
+                raise KernelFault(t1, Y.copy(), exc) from exc
+            if not np.isfinite(out).all():
+                raise NonFinite(t1, Y.copy(), t1)
+            traj.t.append(t1)
+            traj.X.append(Y.copy())
+            traj.Y.append(out.copy() if keep is None else out[keep])
     return traj
