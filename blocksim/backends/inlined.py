@@ -223,7 +223,7 @@ def generate_inlined(plan: ExecutionPlan, name: str, P: np.ndarray) -> Generated
            "    return dX", "",
            "def rhs_new(t, X):", *head(rhs_body), f"    return array({dx if d_out else '()'}, "
            "FLOAT)", ""]
-    return GeneratedCode("\n".join(src), f"<blocksim inlined plan of {name}>", static, buffers,
+    return GeneratedCode("\n".join(src), f"<blocksim inlined plan of {name!r}>", static, buffers,
                          params, lay.n_outputs, info={"inlined_blocks": sorted(inlined)})
 
 

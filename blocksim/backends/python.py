@@ -108,7 +108,7 @@ def generate_python(plan: ExecutionPlan, name: str) -> GeneratedCode:
            "    if len(dL) != len(dX):", "        raise LayoutError()",
            "    dX[:] = dL", "    return dX", "",
            "def rhs_new(t, X):", "    return rhs(t, X, empty(NX))", "", *hybrid_src]
-    return GeneratedCode("\n".join(src), f"<blocksim plan of {name}>", static, buffers, params,
+    return GeneratedCode("\n".join(src), f"<blocksim plan of {name!r}>", static, buffers, params,
                          ny, info={"inlined_blocks": []})
 
 

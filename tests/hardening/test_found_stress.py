@@ -129,3 +129,17 @@ def test_blocksim_fast_in_the_environment_reaches_blocksim_run(tmp_path, monkeyp
     code = main(["run", "servo.toml", "--t-end", "0.05", "--out", "o", "--progress", "never"])
     out = capsys.readouterr().out
     assert code == 0 and words in out, out
+
+
+@pytest.mark.parametrize("fast", ["0", "1"])
+def test_a_diagram_name_with_a_nul_runs(tmp_path, monkeypatch, capsys, fast):
+    # A NUL in [diagram] name went into the generated code's file name: compile() raised
+    # "embedded null character" (a traceback on the plain path). The name is only a label.
+    f = write(tmp_path, "nul.toml", 'wires = ["c.y -> i.u"]\n\n[diagram]\n'
+              'name = "pi\\u0000loop"\n\n[blocks.c]\ntype = "Constant"\nvalue = 1.0\n\n'
+              '[blocks.i]\ntype = "Integrator"\n')
+    monkeypatch.setenv("BLOCKSIM_FAST", fast)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(f), "--t-end", "0.1", "--no-fast" if fast == "0" else "--fast",
+                 "--progress", "never"]) == 0
+    assert "Traceback" not in capsys.readouterr().err

@@ -193,7 +193,7 @@ class BatchPlan:
                "def rhs(t, Xf, dXf):", "    X = Xf.reshape(NX, NB)", "    dX = dXf.reshape(NX, NB)",
                *rhs_lines, *der_lines, "    return dXf", ""]
         self.source_code = "\n".join(src)
-        code = compile(self.source_code, f"<blocksim batch plan of {m.name}>", "exec")
+        code = compile(self.source_code, f"<blocksim batch plan of {m.name!r}>", "exec")
         exec(code, env)  # our own generated source, built only from integers and names
         self._outputs = env["outputs"]
         self._rhs = env["rhs"]
