@@ -24,6 +24,7 @@ from blocksim.analysis.points import SIGNAL, Points, injection
 from blocksim.errors import DiagramError
 from blocksim.model.block import Block
 from blocksim.plan import ExecutionPlan, Step
+from blocksim.plan.hybrid import held_outputs_into, zero_derivatives_into
 from blocksim.testing.jacobians import JACOBIAN_KEYS, finite_difference_jacobian
 
 OUTPUT_KEYS, STATE_KEYS = ("dy_dx", "dy_du"), ("dx_dx", "dx_du")
@@ -84,8 +85,9 @@ class DiagramJacobian:
         for p in step.ports:
             o = lay.out_offset[(step.leaf, p)]
             sz = blk.output_ports[p].size
-            mask = np.zeros(blk.input_size(), dtype=bool)
-            for q in blk.reads(p):
+            # A held-output step (a discrete leaf between hits) reads no input.
+            mask = np.zeros(step.u.size, dtype=bool)
+            for q in blk.reads(p) if step.u.size else ():
                 mask[blk.input_slice(q)] = True
             out.append(_PortRows(slice(o, o + sz), slice(o - base, o - base + sz), mask))
         return out
@@ -104,6 +106,9 @@ class DiagramJacobian:
                        ) -> dict[str, np.ndarray]:
         """The matrices ``keys`` of one block at one point: its own where it declares them,
         the rest by central differences."""
+        engine = engine_matrices(step, x, u)
+        if engine is not None:
+            return engine
         blk, li = step.block, step.leaf
         shapes = {"dy_dx": (blk.output_size(), x.size), "dy_du": (blk.output_size(), u.size),
                   "dx_dx": (x.size, x.size), "dx_du": (x.size, u.size)}
@@ -150,6 +155,8 @@ class DiagramJacobian:
         def u_of(step: Step) -> tuple[np.ndarray, np.ndarray]:
             li = step.leaf
             u, Ju = Y[step.u], JY[step.u]
+            if step.u.size != lay.gather[li].size:  # a step the engine added: no input
+                return u, Ju
             if li in self.port_keep:
                 u, Ju = u * self.port_keep[li][:, 0], Ju * self.port_keep[li]
             if li in inj.port_add:
@@ -161,6 +168,9 @@ class DiagramJacobian:
 
         def matrices(step: Step, x: np.ndarray, u: np.ndarray,
                      keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+            engine = engine_matrices(step, x, u)
+            if engine is not None:
+                return engine
             self.used.add(step.leaf)
             if pattern:
                 ny = step.block.output_size()
@@ -204,6 +214,22 @@ def point_jacobian(plan: ExecutionPlan, t: float, X: np.ndarray, P: np.ndarray,
     n = dj.n
     C = JYs[points.outputs]
     return JdX[:, :n], JdX[:, n:], C[:, :n], C[:, n:], dj.sources
+
+
+def engine_matrices(step: Step, x: np.ndarray, u: np.ndarray) -> dict[str, np.ndarray] | None:
+    """The matrices of a step the engine adds for hybrid time, or ``None`` for a block's own
+    step: a discrete leaf's held outputs between hits (``y = x_held``: identity, no input)
+    and the zero derivatives of its discrete states and held outputs. Its block's own
+    ``jacobian()`` describes its live outputs and would have the wrong sizes here."""
+    if step.kernel is held_outputs_into:
+        n = x.size
+        return {"dy_dx": np.eye(n), "dy_du": np.zeros((n, u.size)),
+                "dx_dx": np.zeros((0, n)), "dx_du": np.zeros((0, u.size))}
+    if step.kernel is zero_derivatives_into:
+        n = x.size
+        return {"dy_dx": np.zeros((0, n)), "dy_du": np.zeros((0, u.size)),
+                "dx_dx": np.zeros((n, n)), "dx_du": np.zeros((n, u.size))}
+    return None
 
 
 def jacobian_pattern(plan: ExecutionPlan) -> np.ndarray:
@@ -290,6 +316,9 @@ def state_jacobian(plan: ExecutionPlan, P: np.ndarray) -> Callable[[float, np.nd
     functions: dict[int, Callable[..., dict]] = {}
 
     def matrices_of(step: Step, keys: tuple[str, ...]) -> Callable[..., dict]:
+        if engine_matrices(step, np.zeros(step.x.stop - step.x.start),
+                           np.zeros(step.u.size)) is not None:
+            return lambda t, x, u, p: engine_matrices(step, x, u)
         if step.leaf in dj.exact:  # declared and checked by the first call: trusted now
             jf = step.block.jacobian
             zero = {k: np.zeros(0) for k in keys}
