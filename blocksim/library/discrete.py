@@ -16,16 +16,22 @@ from typing import Any
 import numpy as np
 
 from blocksim.errors import DiagramError
+from blocksim.library.state_space import (
+    P_SS_A,
+    STATE_SPACE_PARAMS,
+    state_space_outputs_into,
+    state_space_states_into,
+)
 from blocksim.model.block import Block
-from blocksim.model.params import ANY_SIZE, ParamLayout
+from blocksim.model.params import ParamLayout
 from blocksim.model.ports import Port
 from blocksim.model.sample import discrete
 
 #: ``p`` of a :class:`DiscreteStateSpace`: the matrices row-major, sized by the instance
 #: (``A`` n x n, ``B`` n x m, ``C`` q x n, ``D`` q x m); the kernels find ``B``, ``C`` and ``D``
 #: from ``len(x)``, ``len(u)`` and ``len(y)``, after ``A`` at ``P_DSS_A``.
-DSS_PARAMS = ParamLayout(A=ANY_SIZE, B=ANY_SIZE, C=ANY_SIZE, D=ANY_SIZE)
-(P_DSS_A,) = DSS_PARAMS.offsets()
+DSS_PARAMS = STATE_SPACE_PARAMS
+P_DSS_A = P_SS_A
 #: ``p`` of a :class:`DiscreteIntegrator`: gain, sample period, bounds, 1.0 for backward Euler.
 DINT_PARAMS = ParamLayout(gain=1, Ts=1, lower=1, upper=1, backward=1)
 P_DI_GAIN, P_DI_TS, P_DI_LOWER, P_DI_UPPER, P_DI_BACKWARD = DINT_PARAMS.offsets()
@@ -176,34 +182,9 @@ class DiscreteStateSpace(Block):
         return cls(ss.A, ss.B, ss.C, ss.D, Ts=float(dt), offset=offset, x0=x0, u0=u0,
                    unit_in=unit_in, unit_out=unit_out)
 
-    # Loops over the flat matrices, as in blocksim.library.lti (in place: sizes per instance).
-    @staticmethod
-    def outputs_into(t, x, u, p, y):
-        n = len(x)
-        m = len(u)
-        q = len(y)
-        c0 = P_DSS_A + n * n + n * m
-        d0 = c0 + q * n
-        for r in range(q):
-            acc = 0.0
-            for j in range(n):
-                acc += p[c0 + r * n + j] * x[j]
-            for j in range(m):
-                acc += p[d0 + r * m + j] * u[j]
-            y[r] = acc
-
-    @staticmethod
-    def update_into(t, x, u, p, xn):
-        n = len(x)
-        m = len(u)
-        b0 = P_DSS_A + n * n
-        for r in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += p[P_DSS_A + r * n + j] * x[j]
-            for j in range(m):
-                acc += p[b0 + r * m + j] * u[j]
-            xn[r] = acc
+    # The affine maps shared with the continuous LTI (blocksim.library.state_space).
+    outputs_into = staticmethod(state_space_outputs_into)
+    update_into = staticmethod(state_space_states_into)
 
     def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``A, B, C, D`` of the realisation."""

@@ -8,15 +8,20 @@ import numpy as np
 
 from blocksim.errors import DiagramError
 from blocksim.library.discrete import DiscreteStateSpace
+from blocksim.library.state_space import (
+    P_SS_A,
+    STATE_SPACE_PARAMS,
+    state_space_outputs_into,
+    state_space_states_into,
+)
 from blocksim.model.block import Block
-from blocksim.model.params import ANY_SIZE, ParamLayout
 from blocksim.model.ports import Port
 
 #: ``p`` of an :class:`LTI`: the matrices row-major, sized by the instance (``A`` n x n, ``B``
 #: n x m, ``C`` and ``D`` stacked for ``y``/``dy``/``ddy``): the kernels find ``B``, ``C`` and
 #: ``D`` from ``len(x)``, ``len(u)`` and ``len(y)``, after ``A`` at ``P_LTI_A``.
-LTI_PARAMS = ParamLayout(A=ANY_SIZE, B=ANY_SIZE, C=ANY_SIZE, D=ANY_SIZE)
-(P_LTI_A,) = LTI_PARAMS.offsets()
+LTI_PARAMS = STATE_SPACE_PARAMS
+P_LTI_A = P_SS_A
 
 
 class LTI(Block):
@@ -109,37 +114,9 @@ class LTI(Block):
     scalar_kernel = True
     param_layout = LTI_PARAMS
 
-    # Written as loops over the flat matrices (row-major in p): compiled, this is the fastest
-    # form; on the plain path, for the small systems blocks usually are, it beats reshaping
-    # and matrix products on tiny numpy arrays.
-    # In place (Block.outputs_into): the sizes depend on the instance.
-    @staticmethod
-    def outputs_into(t, x, u, p, y):
-        n = len(x)
-        m = len(u)
-        q = len(y)
-        c0 = P_LTI_A + n * n + n * m
-        d0 = c0 + q * n
-        for r in range(q):
-            acc = 0.0
-            for j in range(n):
-                acc += p[c0 + r * n + j] * x[j]
-            for j in range(m):
-                acc += p[d0 + r * m + j] * u[j]
-            y[r] = acc
-
-    @staticmethod
-    def derivatives_into(t, x, u, p, dx):
-        n = len(x)
-        m = len(u)
-        b0 = P_LTI_A + n * n
-        for r in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += p[P_LTI_A + r * n + j] * x[j]
-            for j in range(m):
-                acc += p[b0 + r * m + j] * u[j]
-            dx[r] = acc
+    # The affine maps shared with the discrete state space (blocksim.library.state_space).
+    outputs_into = staticmethod(state_space_outputs_into)
+    derivatives_into = staticmethod(state_space_states_into)
 
     def jacobian(self, t, x, u, p):
         A, B, C, D = self._mats
