@@ -35,6 +35,7 @@ print(json.dumps({"cache": fp["cache"], "loop_cache": fp["loop_cache"], "file": 
 
 def run_build(cache_dir: Path) -> subprocess.Popen:
     env = {**os.environ, "BLOCKSIM_CACHE_DIR": str(cache_dir), "PYTHONPATH": str(ROOT)}
+    env.pop("NUMBA_CACHE_DIR", None)  # numba's cache files beside the module, as checked below
     return subprocess.Popen([sys.executable, "-c", BUILD], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 
