@@ -21,11 +21,13 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from blocksim.startup import sigint_blocked
 
 from .figures import FIGURES
 
@@ -106,7 +108,7 @@ class _Worker:
         self.share = share
         self.needs = _columns_of(share)
         path = [p for p in sys.path if p]
-        with _sigint_blocked():  # a Ctrl-C must not reach a starting interpreter
+        with sigint_blocked():  # a Ctrl-C must not reach a starting interpreter
             self.proc = subprocess.Popen(
                 [sys.executable, "-I", "-c", _BOOT, ",".join(map(str, share)), *path],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
@@ -208,20 +210,6 @@ class FigurePool:
         for w in self._workers:
             w.stop()
         self._workers = []
-
-
-@contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """SIGINT blocked in this thread meanwhile (a mask survives exec), where there are masks."""
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is None or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = block(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        block(signal.SIG_SETMASK, old)
 
 
 def _columns_of(numbers: list[int]) -> tuple[str, ...]:

@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from types import TracebackType
 
 
@@ -46,4 +49,20 @@ def loud_interrupts() -> None:
         sys.excepthook = sys.__excepthook__
 
 
-__all__ = ["is_console_script", "loud_interrupts", "quiet_interrupts"]
+@contextlib.contextmanager
+def sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread meanwhile (delivered at the end), where there are signal
+    masks: a mask survives ``exec``, so a worker process started inside starts with Ctrl-C
+    blocked and its parent decides how it stops."""
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = block(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        block(signal.SIG_SETMASK, old)
+
+
+__all__ = ["is_console_script", "loud_interrupts", "quiet_interrupts", "sigint_blocked"]

@@ -42,6 +42,7 @@ from blocksim.campaign.report import format_summary, summarize, write_plots, wri
 from blocksim.campaign.spec import Campaign, Plan
 from blocksim.campaign.store import CampaignStore
 from blocksim.errors import BlocksimError, DiagramError
+from blocksim.startup import sigint_blocked
 
 #: Exit codes of ``blocksim sweep``.
 EXIT_OK, EXIT_CASES, EXIT_INPUT, EXIT_WORKERS, EXIT_INTERRUPT = 0, 1, 2, 3, 130
@@ -105,11 +106,11 @@ class LocalPool:
         finished = False
         # Workers start with SIGINT blocked (a mask survives exec): a Ctrl-C to the process
         # group would make a starting one print a traceback. The parent gets it after.
-        with _sigint_blocked():
+        with sigint_blocked():
             pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
                                        initializer=worker_init, initargs=(q,))
         try:
-            with _sigint_blocked():
+            with sigint_blocked():
                 pending = {pool.submit(execute_chunk, spec, k, list(cases))
                            for k, cases in work}
             while pending:
@@ -287,20 +288,6 @@ class SweepProgress:
             self.stream.write("\n")
             self.stream.flush()
             self.shown = False
-
-
-@contextlib.contextmanager
-def _sigint_blocked():
-    """SIGINT blocked in this thread meanwhile (delivered at the end), where there are masks."""
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is None or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = block(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        block(signal.SIG_SETMASK, old)
 
 
 class _TermAsInterrupt:
