@@ -260,10 +260,12 @@ def _resolve_time(n: int) -> float:
         raw[f"q{i}"] = f"${{q{i - 1}}}" if i % 40 else float(i)
     ctx = FileContext("<many>", SourceLines(""), Path("."))
     best = float("inf")
-    for _ in range(2):
-        t0 = time.perf_counter()
+    # This process's CPU time, best of three: other processes (the suite's other worker, a
+    # compile) do not enter it, so the ratio below measures the algorithm, not the machine.
+    for _ in range(3):
+        t0 = time.process_time()
         out = resolve_parameters(raw, ctx, ("parameters",))
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     assert out[f"q{n - 1}"] == float((n - 1) // 40 * 40)
     return best
 
