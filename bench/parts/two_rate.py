@@ -20,6 +20,7 @@ from typing import Any
 
 import blocksim as bs
 from bench.parts.common import BENCH, log, machine_load
+from blocksim.library import ZeroOrderHold
 from blocksim.model.block import Block
 from blocksim.model.ports import Port
 from blocksim.model.sample import discrete
@@ -27,20 +28,6 @@ from blocksim.model.sample import discrete
 T_END = 300.0
 DT = 1e-3
 LIMIT = 1.5
-
-
-class Hold(Block):
-    """A zero-order hold (no state; the engine holds its output)."""
-
-    scalar_kernel = True
-
-    def __init__(self, Ts: float, offset: float = 0.0):
-        super().__init__(inputs={"u": Port()}, outputs={"y": Port()})
-        self.sample_time = discrete(Ts, offset)
-
-    @staticmethod
-    def outputs(t, x, u, p):
-        return (u[0],)
 
 
 class PControl(Block):
@@ -81,7 +68,7 @@ def two_rate(discrete_blocks: bool = True) -> bs.Diagram:
     d = bs.Diagram("two_rate" if discrete_blocks else "two_rate_continuous")
     d.add("plant", Lag())
     if discrete_blocks:
-        d.add("sensor", Hold(0.01))
+        d.add("sensor", ZeroOrderHold(0.01))
         d.add("ctrl", PControl(Ts=0.05, offset=0.005))
         d.connect("plant.y", "sensor.u")
         d.connect("sensor.y", "ctrl.u")
