@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import random
 import sys
+import threading
 from collections.abc import Callable
 
 from tests.hardening import rawtext, structure
@@ -90,11 +91,16 @@ def make_case(seed: int, index: int, *, mutation: str | None = None,
 
 
 _SOURCES: list[Source] = []
+# The stress mode draws cases from a thread pool: without the lock, two threads could both
+# find the list empty and fill it twice, and a case would then not be the one its
+# "regenerate" line names.
+_SOURCES_LOCK = threading.Lock()
 
 
 def _sources() -> list[Source]:
-    if not _SOURCES:
-        _SOURCES.extend(shipped_files())
+    with _SOURCES_LOCK:
+        if not _SOURCES:
+            _SOURCES.extend(shipped_files())
     return _SOURCES
 
 
