@@ -133,6 +133,12 @@ class Block:
     #: ``self.sample_time = discrete(Ts)`` from its constructor arguments; its ``n_states``
     #: are then its discrete states, updated by :attr:`update` at its sample hits.
     sample_time: SampleTime = CONTINUOUS
+    #: Whether a discrete block's outputs hold between its hits (the default: the engine
+    #: latches them at each hit and copies them back in between). ``False``: its discrete
+    #: states still change only at its hits, but its outputs are evaluated live in every
+    #: evaluation, from those states, ``t`` and the inputs its ports read (a transport delay
+    #: interpolating its buffer at ``t - delay``). Ignored for a continuous block.
+    holds_outputs: bool = True
     #: Number of zero-crossing guards (:attr:`guards`); with their directions (+1 rising,
     #: -1 falling, 0 either), names, and whether each ends the run when it fires.
     n_guards: int = 0

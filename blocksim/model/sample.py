@@ -3,8 +3,11 @@
 A block is *continuous* (its outputs follow its continuous state and inputs at every time),
 *discrete* with a period and an offset (its outputs change only at the sample hits
 ``offset + k * period`` and hold in between; its state is updated there), or *constant* (its
-outputs never change). A block's rate is :attr:`blocksim.model.block.Block.sample_time`; a
-discrete block sets it on the instance from its constructor arguments::
+outputs never change). A discrete block with ``holds_outputs = False`` (a transport delay)
+updates its state at its hits only but has its outputs evaluated live at every time, from
+that state, ``t`` and its inputs (:attr:`blocksim.model.block.Block.holds_outputs`).
+A block's rate is :attr:`blocksim.model.block.Block.sample_time`; a discrete block sets it
+on the instance from its constructor arguments::
 
     self.sample_time = discrete(Ts)
 

@@ -7,6 +7,11 @@ A discrete leaf (``block.sample_time`` discrete) has two output variants:
   input, so a discrete block never closes an algebraic loop between hits;
 * at its hits, the *live* step: the block's own output kernel, reading its inputs.
 
+A discrete leaf whose block sets ``holds_outputs = False`` (:attr:`Layout.leaf_live`, a
+transport delay) has only the live step, in :attr:`ExecutionPlan.output_steps` and, always
+live (``rate == -1``), in :attr:`HybridPlan.hit_steps`: its outputs follow ``t`` and its
+states between hits, its states still change only at its hits, and it has no held storage.
+
 Its states and held outputs have zero derivative (zero steps in the right-hand side), so the
 continuous solvers carry them unchanged. At a hit (see ``docs/hybrid.md``, "Semantics"), the
 backends' ``hit`` function evaluates :attr:`HybridPlan.hit_steps` in schedule order (live for
@@ -74,7 +79,8 @@ class Latch:
 class HitStep:
     """One output evaluation at a hit: ``step`` (live kernel) and, for a discrete leaf, its
     rate (index into :attr:`HybridPlan.rates`), the held step used when the rate is not due
-    and where the live values are latched. ``rate == -1``: a continuous leaf, always live."""
+    and where the live values are latched. ``rate == -1``: always live, a continuous leaf
+    or a discrete leaf that does not hold its outputs (``Layout.leaf_live``)."""
 
     step: object  # blocksim.plan.steps.Step (no import cycle: steps imports this module)
     rate: int

@@ -54,8 +54,9 @@ class Layout:
         state_slices: stateful leaf name -> slice of ``X``; ``state_names``: one per element.
         n_block_states: the blocks' states (continuous and discrete); ``X`` holds after them
             the held outputs of the discrete leaves (``leaf_held``: per leaf its slice of
-            ``X`` or ``None``; ``held_mask``, ``discrete_mask``: which elements of ``X`` are
-            held outputs, which states of discrete or sampled leaves).
+            ``X`` or ``None``, also for a discrete leaf evaluated live, ``leaf_live``;
+            ``held_mask``, ``discrete_mask``: which elements of ``X`` are held outputs,
+            which states of discrete or sampled leaves).
         param_slices: ``"block.param"`` -> (slice of ``P``, shape).
         inputs: exposed input name -> leaf index of its Inport.
     """
@@ -90,9 +91,15 @@ class Layout:
         self.leaf_x = tuple(leaf_x)
         # Held outputs of the discrete leaves: engine-owned storage after every block's
         # states (the blocks' own slices stay as they are).
+        #: per leaf: a discrete block whose outputs do not hold between hits
+        #: (``Block.holds_outputs = False``): evaluated live at every time, no held storage
+        self.leaf_live = tuple(
+            self.leaf_rate[li].is_discrete and not self.leaf_method[li]
+            and not getattr(b, "holds_outputs", True) for li, b in enumerate(self.blocks))
         leaf_held: list[slice | None] = []
         for li in range(len(self.blocks)):
-            if self.leaf_rate[li].is_discrete and self.leaf_out[li].stop > self.leaf_out[li].start:
+            if self.leaf_rate[li].is_discrete and not self.leaf_live[li] \
+                    and self.leaf_out[li].stop > self.leaf_out[li].start:
                 n = self.leaf_out[li].stop - self.leaf_out[li].start
                 leaf_held.append(slice(k, k + n))
                 k += n

@@ -145,12 +145,14 @@ def output_kernel(block: Block, ports: tuple[str, ...]) -> tuple[Callable[..., A
 
 def needed_for_derivatives(layout: Layout, calls: list[Call], graph: nx.DiGraph) -> set[int]:
     """Indices of the calls whose outputs reach some state derivative (between hits: a
-    discrete leaf's held outputs read no input, and its states have no derivative)."""
+    discrete leaf's held outputs read no input, and its states have no derivative; a
+    discrete leaf evaluated live, ``layout.leaf_live``, reads what its ports declare)."""
     disc = {li for li, r in enumerate(layout.leaf_rate) if r.is_discrete}
-    if disc:
+    held = {li for li in disc if not layout.leaf_live[li]}
+    if held:
         graph = graph.copy()
         graph.remove_edges_from([(a, b) for a, b in graph.edges
-                                 if a[0] == "in" and b[0] == "out" and a[1] in disc])
+                                 if a[0] == "in" and b[0] == "out" and a[1] in held])
     targets = [("in", li, p) for li in layout.stateful if li not in disc
                for p in layout.blocks[li].input_ports]
     needed_ports: set = set()
@@ -187,6 +189,12 @@ class ExecutionPlan:
             live = self._output_step(k, call, k in needed)
             r = rate_of(self.rates, call.leaf)
             if r < 0:
+                out_steps.append(live)
+                hit_steps.append(HitStep(live, -1, None, ()))
+                continue
+            if layout.leaf_live[call.leaf]:
+                # outputs evaluated live at every time: one step, no held variant or latch
+                live = replace(live, rate=r)
                 out_steps.append(live)
                 hit_steps.append(HitStep(live, -1, None, ()))
                 continue

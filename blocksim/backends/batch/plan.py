@@ -24,6 +24,7 @@ from blocksim.backends.batch.forms import (
     store_rows,
 )
 from blocksim.plan import Step
+from blocksim.plan.hybrid import zero_derivatives_into
 
 if TYPE_CHECKING:
     from blocksim.compile import CompiledModel
@@ -181,6 +182,9 @@ class BatchPlan:
         for step in m.plan.derivative_steps:
             s = step.x
             target = f"dX[{s.start}:{s.stop}]"
+            if step.kernel is zero_derivatives_into:  # discrete states, held outputs
+                der_lines.append(f"    {target} = 0.0")  # one fill, not a loop over rows
+                continue
             lines, held = call_lines(step, target, f"d{step.index}")
             if held == "_r":
                 lines.append(f"    st(dX, {s.start}, _r)")
