@@ -4,6 +4,7 @@ control, routing, user code."""
 from blocksim.library.backlash import Backlash
 from blocksim.library.continuous import Integrator, LimitedIntegrator
 from blocksim.library.control import PID, Actuator
+from blocksim.library.delay import TransportDelay, VariableDelay
 from blocksim.library.discrete import (
     DiscreteIntegrator,
     DiscreteStateSpace,
@@ -43,13 +44,16 @@ FILE_BLOCKS = (Constant, Step, Clock, Sine, Pulse, Square, Ramp, Chirp, Piecewis
                # hybrid time: discrete blocks, event-based blocks, sampled noise
                ZeroOrderHold, UnitDelay, DiscreteStateSpace, DiscreteTransferFunction,
                DiscreteIntegrator, DiscretePID, RateTransition, LimitedIntegrator, Relay,
-               Switch, Backlash, BandLimitedWhiteNoise, Sensor)
+               Switch, Backlash, BandLimitedWhiteNoise, Sensor,
+               # delays: a sampled history read live at t - delay
+               TransportDelay, VariableDelay)
 
 __all__ = ["FILE_BLOCKS", "LTI", "PID", "Abs", "Actuator", "Backlash", "Chirp", "Clock",
            "Constant", "DeadZone", "Demux", "Expression", "FromFile", "Function", "Gain",
            "Integrator", "LookupTable1D", "LookupTable2D", "LookupTableND", "MinMax", "Mux",
            "PiecewiseLinear", "Product", "Pulse", "Quantizer", "Ramp", "RateLimiter",
-           "Saturation", "Sensor", "Sign", "Sine", "Square", "Step", "Sum",
+           "Saturation", "Sensor", "Sign", "Sine", "Square", "Step", "Sum", "TransportDelay",
+           "VariableDelay",
            "BandLimitedWhiteNoise", "DiscreteIntegrator", "DiscretePID", "DiscreteStateSpace",
            "DiscreteTransferFunction", "LimitedIntegrator", "RateTransition", "Relay", "Switch",
            "UnitDelay", "ZeroOrderHold"]

@@ -45,6 +45,8 @@ from blocksim.library import (
     Square,
     Step,
     Sum,
+    TransportDelay,
+    VariableDelay,
 )
 from blocksim.library.continuous import LimitedIntegrator
 from blocksim.library.discrete import (
@@ -126,4 +128,7 @@ EXAMPLES: dict[str, Callable[[Path], Block]] = {
     "BandLimitedWhiteNoise": lambda f: BandLimitedWhiteNoise(0.01, 0.02, seed=5, shape=2),
     "Sensor": lambda f: Sensor(0.02, 0.005, gain=1.05, bias=0.1, quantum=0.01, power=1e-4,
                                seed=7, latency=2, lower=-2.0, upper=2.0),
+    # delays: the history read live between the samples (cubic interpolation)
+    "TransportDelay": lambda f: TransportDelay(0.05, Ts=0.01, initial=[0.5, -1.0]),
+    "VariableDelay": lambda f: VariableDelay(0.2, Ts=0.02, initial=0.3),
 }
