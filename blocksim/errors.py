@@ -67,12 +67,14 @@ class FastPathWarning(UserWarning):
     """``fast="auto"`` fell back to the plain path although numba is installed."""
 
 
-def suggest(name: str, candidates: Iterable[str]) -> str:
-    """A ``" (did you mean 'x'?)"`` suffix naming the closest candidate, or ``""``."""
+def suggest(name: str, candidates: Iterable[str], *, list_known: bool = True) -> str:
+    """A ``" (did you mean 'x'?)"`` suffix naming the closest candidates; without a close one,
+    ``" (known: a, b, ...)"`` (the first 12), or ``""`` when ``list_known`` is false (for a
+    message that lists the candidates itself)."""
     cands = list(candidates)
     close = difflib.get_close_matches(name, cands, n=3, cutoff=0.5)
     if not close:
-        return f" (known: {', '.join(sorted(cands)[:12])})" if cands else ""
+        return f" (known: {', '.join(sorted(cands)[:12])})" if cands and list_known else ""
     if len(close) == 1:
         return f" (did you mean '{close[0]}'?)"
     return " (did you mean " + " or ".join(f"'{c}'" for c in close) + "?)"

@@ -81,7 +81,7 @@ class MetricFunction:
             if k not in self.options and not self.var_keyword:
                 known = ", ".join(self.options) or "none"
                 return (f"metric function {self.name!r} has no option {k!r}"
-                        + suggest(k, self.options) + f"; its options: {known}")
+                        + suggest(k, self.options, list_known=False) + f"; its options: {known}")
         for k, required in self.options.items():
             if required and k not in options:
                 return f"metric function {self.name!r} needs the option {k!r}"

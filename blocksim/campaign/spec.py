@@ -173,7 +173,8 @@ class Campaign:
         doc = self.doc
         for k in doc:
             if k not in TOP_KEYS:
-                raise self.error(f"unknown top-level table or key {k!r}" + suggest(k, TOP_KEYS)
+                raise self.error(f"unknown top-level table or key {k!r}"
+                                 + suggest(k, TOP_KEYS, list_known=False)
                                  + f"; a campaign file has: {', '.join(TOP_KEYS)}", (), k)
         camp = self._table("campaign")
         if "campaign" not in doc:

@@ -87,7 +87,7 @@ class BlockType:
                     continue
                 known = ", ".join(self.params) or "none"
                 raise ParameterError(where, key, f"{self.name} has no parameter {key!r}"
-                                     + suggest(key, self.params)
+                                     + suggest(key, self.params, list_known=False)
                                      + f"; its parameters are: {known}")
             try:
                 out[key] = spec.kind.convert(v)
@@ -220,7 +220,8 @@ class RunnerEntry:
             if opt is None:
                 known = ", ".join(self.options) or "none"
                 raise ParameterError("", key, f"runner {self.name!r} has no option {key!r}"
-                                     + suggest(key, self.options) + f"; its options are: "
+                                     + suggest(key, self.options, list_known=False)
+                                     + "; its options are: "
                                      f"{known}")
             try:
                 out[key] = opt.kind.convert(v)

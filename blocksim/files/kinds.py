@@ -8,6 +8,7 @@ from a factory's signature, so a block type's schema needs no declaration of its
 from __future__ import annotations
 
 import inspect
+import sys
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -28,7 +29,8 @@ def describe_value(v: Any) -> str:
         short = v if len(v) <= 40 else v[:37] + "..."
         return f"the string {short!r}"
     if isinstance(v, int):
-        return f"the integer {v}"
+        digits = len(str(abs(v))) if abs(v) >= 10**20 else 0
+        return f"an integer of {digits} digits" if digits else f"the integer {v}"
     if isinstance(v, float):
         return f"the number {v!r}"
     if isinstance(v, list):
@@ -54,7 +56,10 @@ class Kind:
 def _plain_check(v: Any) -> None:
     # Only what TOML itself produces may reach a factory; dates and times are refused because
     # no block parameter means a date.
-    if isinstance(v, (bool, int, float, str)):
+    if isinstance(v, (bool, float, str)):
+        return
+    if isinstance(v, int):
+        _float_range(v, "a number")
         return
     if isinstance(v, list):
         for x in v:
@@ -76,6 +81,7 @@ class NumberKind(Kind):
     def convert(self, v: Any) -> Any:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise Mismatch(self.text)
+        _float_range(v, self.text)
         return float(v)
 
 
@@ -87,6 +93,7 @@ class LooseNumberKind(Kind):
     def convert(self, v: Any) -> Any:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise Mismatch(self.text)
+        _float_range(v, self.text)
         return v
 
 
@@ -181,6 +188,14 @@ def _numbers_only(v: Any, text: str) -> None:
             _numbers_only(x, text)
     elif isinstance(v, bool) or not isinstance(v, (int, float)):
         raise Mismatch(f"{text}; found {describe_value(v)}")
+    else:
+        _float_range(v, text)
+
+
+def _float_range(v: int | float, text: str) -> None:
+    """Refuse an integer that no float can hold (TOML integers are unbounded in Python)."""
+    if isinstance(v, int) and abs(v) > sys.float_info.max:
+        raise Mismatch(f"{text} within the float range (|x| <= {sys.float_info.max:.4g})")
 
 
 class TableKind(Kind):

@@ -161,7 +161,8 @@ class DiagramFile:
         doc, ctx = self.doc, self.context
         for key in doc:
             if key not in TOP_KEYS:
-                raise ctx.error(f"unknown top-level table or key {key!r}" + suggest(key, TOP_KEYS)
+                raise ctx.error(f"unknown top-level table or key {key!r}"
+                                + suggest(key, TOP_KEYS, list_known=False)
                                 + f"; known: {', '.join(TOP_KEYS)}",
                                 (key,) if isinstance(doc[key], dict) else (), None if isinstance(
                                     doc[key], dict) else key)

@@ -200,7 +200,7 @@ class SubsystemBuilder:
             if unknown:
                 k = unknown[0]
                 raise ctx.error(f"subsystem file {src} has no parameter {k!r}"
-                                + suggest(k, sub.parameters)
+                                + suggest(k, sub.parameters, list_known=False)
                                 + f"; its [parameters] are: {', '.join(sub.parameters) or 'none'}",
                                 bpath, "parameters")
             try:

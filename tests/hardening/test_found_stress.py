@@ -143,3 +143,25 @@ def test_a_diagram_name_with_a_nul_runs(tmp_path, monkeypatch, capsys, fast):
     assert main(["run", str(f), "--t-end", "0.1", "--no-fast" if fast == "0" else "--fast",
                  "--progress", "never"]) == 0
     assert "Traceback" not in capsys.readouterr().err
+
+
+# Found by this stop's 5,000-case stress run: an integer parameter beyond the float range
+# (TOML integers are unbounded in Python) raised OverflowError in check and run.
+@pytest.mark.parametrize("value", ["1" + "0" * 400, "[1, -1" + "0" * 400 + "]"])
+def test_an_integer_beyond_the_float_range_is_refused_naming_the_parameter(tmp_path, capsys,
+                                                                           value):
+    f = write(tmp_path, "huge.toml", f'[blocks.g]\ntype = "Gain"\nk = {value}\n')
+    assert main(["check", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert "huge.toml: [blocks.g] (line 3): block 'g' (Gain): parameter 'k'" in err
+    assert "within the float range" in err
+    assert "0" * 40 not in err  # the value is described, not echoed
+
+
+def test_an_unknown_top_level_key_lists_the_known_ones_once(tmp_path, capsys):
+    f = write(tmp_path, "typo.toml", '[connections]\na = 1\n')
+    assert main(["check", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown top-level table or key 'connections'; known: " in err
+    assert err.count(" blocks,") == 1
