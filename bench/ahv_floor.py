@@ -324,23 +324,20 @@ def _noop_outputs(t, X, P, W):  # noqa: ANN001 - numba function: the floor logs 
 
 
 def rk45_loop() -> Any:
-    """blocksim's compiled RK45 loop (the source its fast path appends to every generated
-    module) around the fused rhs, with no outputs (NY = 0: only states are logged)."""
+    """blocksim's compiled RK45 loop (the one its fast path runs for every diagram,
+    :mod:`blocksim.backends.numba.loops`) on the fused rhs, with no outputs (NY = 0: only
+    states are logged)."""
     if "rk45" not in _compiled:
-        from blocksim.backends.numba.rk45 import SIG_RK45, rk45_source
+        from blocksim.backends.numba.loops import bind_rk45
 
         rhs = compiled_rhs()
-        ns: dict[str, Any] = {"np": np, "math": math, "njit": numba.njit, "rhs": rhs, "NY": 0,
-                              "outputs": numba.njit(
-                                  "void(float64, float64[::1], float64[::1], float64[::1])")(
-                                  _noop_outputs)}
-        # the generated module is a file numba caches from; this namespace is not
-        src = rk45_source().replace("cache=True", "cache=False")
-        exec(compile(src, "<bench.ahv_floor rk45>", "exec"), ns)  # blocksim's own loop source
+        outputs = numba.njit("void(float64, float64[::1], float64[::1], float64[::1])")(
+            _noop_outputs)
         t0 = time.perf_counter()
-        ns["rk45"].compile(SIG_RK45)
+        loop = bind_rk45(rhs, outputs, 0)  # compiled once per machine, then from the cache
         COMPILE_S["rk45"] = time.perf_counter() - t0
-        _compiled["rk45"] = ns["rk45"]
+        _compiled["rk45"] = loop
+        _compiled["rk45_functions"] = (rhs, outputs)  # the addresses the loop calls stay valid
     return _compiled["rk45"]
 
 

@@ -69,7 +69,9 @@ def fig1():
 def test_the_tableau_is_scipys(tdndo):
     from scipy.integrate import RK45
 
-    mod = tdndo.fast_plan().module
+    from blocksim.backends.numba.loops import loops_module
+
+    mod = loops_module()
     for name in "ACBEP":
         np.testing.assert_array_equal(getattr(mod, f"_RK45_{name}"), getattr(RK45, name))
 

@@ -1,10 +1,12 @@
-"""The compiled fast path: a diagram's whole right-hand side (and fixed-step loop) in numba.
+"""The compiled fast path: a diagram's whole right-hand side and its integration loops in numba.
 
 From a :class:`~blocksim.compile.CompiledModel` it generates one Python module: a straight-line
 right-hand side calling the blocks' own ``outputs``/``derivatives`` functions (compiled by
-numba: the same code the plain path runs), the logging outputs, and the RK4/Euler loop with
-logging, breakpoints and non-finite detection. The module is cached on disk, so only the first
-run of a diagram pays for compilation (:mod:`blocksim.backends.numba.cache`).
+numba: the same code the plain path runs), the logging outputs, sample hits and guards. The
+module is cached on disk, so only the first run of a diagram pays for compilation
+(:mod:`blocksim.backends.numba.cache`). The integration loops (RK4/Euler with logging,
+breakpoints and non-finite detection; RK45) are compiled once per machine and call a module's
+functions by address (:mod:`blocksim.backends.numba.loops`).
 
 Use it through :func:`blocksim.simulate` (``fast="auto"``, ``True`` or ``False``) or
 :meth:`blocksim.CompiledModel.fast_plan`. numba is optional (``pip install 'blocksim[fast]'``);
@@ -31,7 +33,7 @@ def numba_available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
-def build_plan(plan: ExecutionPlan, name: str) -> FastPlan:
+def build_plan(plan: ExecutionPlan, name: str, solver: str | None = None) -> FastPlan:
     """Compile the execution plan ``plan`` of diagram ``name`` (or load it from the cache);
     see :func:`blocksim.backends.numba.plan.build_plan`.
 
@@ -39,7 +41,7 @@ def build_plan(plan: ExecutionPlan, name: str) -> FastPlan:
     """
     from blocksim.backends.numba import plan as compiled_plan
 
-    return compiled_plan.build_plan(plan, name)
+    return compiled_plan.build_plan(plan, name, solver)
 
 
 def __getattr__(name: str) -> Any:

@@ -74,10 +74,40 @@ def _writable_dir() -> Path:
         return d
 
 
+def module_path(key: str) -> Path:
+    """Where the module of ``key`` is (or will be) written."""
+    return _writable_dir() / f"bs_{key[:32]}.py"
+
+
+def module_name(key: str) -> str:
+    """The name the module of ``key`` is imported under."""
+    return f"_blocksim_fast_{key[:32]}"
+
+
+def is_loaded(key: str) -> bool:
+    """Whether the module of ``key`` is already imported in this process."""
+    return module_name(key) in sys.modules
+
+
+def numba_index(path: Path, function: str) -> bool:
+    """Whether numba's cache holds an index of ``function`` of the module file ``path``
+    (beside it in ``__pycache__``, or under ``$NUMBA_CACHE_DIR`` as numba puts it)."""
+    from numba.core import config
+    from numba.core.caching import UserProvidedCacheLocator
+
+    if config.CACHE_DIR:
+        where = Path(config.CACHE_DIR) / UserProvidedCacheLocator.get_suitable_cache_subpath(
+            str(path))
+    else:
+        where = path.parent / "__pycache__"
+    tag = f"py{sys.version_info[0]}{sys.version_info[1]}"
+    return any(where.glob(f"{path.stem}.{function}-*.{tag}.nbi"))
+
+
 def module_file(key: str, source: str) -> Path:
     """The file holding ``source`` under ``key``, written atomically if it is not there yet."""
-    d = _writable_dir()
-    path = d / f"bs_{key[:32]}.py"
+    path = module_path(key)
+    d = path.parent
     if path.exists():
         try:
             if path.read_text() == source:
@@ -106,7 +136,7 @@ def load_module(path: Path, key: str, namespace: Mapping[str, Any]) -> tuple[typ
     A module of the same key already imported in this process is reused: same key, same
     source and same kernel code, and the parameters are an argument.
     """
-    name = f"_blocksim_fast_{key[:32]}"
+    name = module_name(key)
     mod = sys.modules.get(name)
     if mod is not None:
         return mod, True

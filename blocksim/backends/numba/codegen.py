@@ -1,4 +1,4 @@
-"""Source of the compiled module: the right-hand side, logging outputs, RK4/Euler and RK45 loops.
+"""Source of the compiled module: the right-hand side, logging outputs, hits and guards.
 
 The module compiles the model's execution plan (:mod:`blocksim.plan`: the same steps every
 backend compiles), written for numba instead of CPython:
@@ -26,7 +26,6 @@ from typing import Any
 
 import numpy as np
 
-from blocksim.backends.numba.rk45 import rk45_source
 from blocksim.backends.python import group_step
 from blocksim.plan import DERIVATIVES, ExecutionPlan, Step, Store
 from blocksim.plan.hybrid import GUARDS
@@ -36,7 +35,9 @@ from blocksim.plan.hybrid import GUARDS
 #: 3: rhs_finite compiled on first use; the RK45 loop's helpers inlined.
 #: 4: large right-hand sides and outputs split into part functions (CHUNK_LINES); small
 #:    kernels inlined by LLVM (forceinline), not at numba's IR level.
-CODEGEN_VERSION = 4
+#: 5: the loops are not part of the module: compiled once per machine, they call its
+#:    functions by address (blocksim.backends.numba.loops).
+CODEGEN_VERSION = 5
 
 #: Generated lines per function. numba types and LLVM optimises each function as a whole, at a
 #: cost that grows faster than its size (the 100-block chain's single right-hand side took
@@ -46,40 +47,13 @@ CODEGEN_VERSION = 4
 #: between parts; one call per part costs nanoseconds. Smaller diagrams keep one function.
 CHUNK_LINES = 400
 
-#: Generated lines of a right-hand side small enough to be inlined into the loops that call
-#: it (numba's ``forceinline``: LLVM's alwaysinline). A call passes each of its four arrays
-#: as seven values, most on the stack, and the loop cannot keep anything in registers
-#: across it: for a small diagram that glue is a noticeable part of an evaluation (the
-#: td-ndo loop's RK4 run 0.72 s -> 0.63 s per 300 s, the same numbers bit for bit). The
-#: loops then hold one copy per call site, so a large rhs stays a call: its compile time
-#: would grow and its glue is a small part of its cost.
-INLINE_RHS_LINES = 200
-
-# Explicit signatures: rhs and outputs are compiled (or loaded from the cache) when the module
-# is imported, the loops and rhs_finite when a run first needs them (FastPlan.prepare_*), with
-# exactly these types, so no call during a run compiles anything. Each function that calls
-# rhs or outputs links and compiles their whole code again (numba links callees into every
-# caller's module), so functions nobody runs are not compiled at all.
+# Explicit signatures: the module's functions are compiled (or loaded from the cache) when it
+# is imported, with exactly these types, so no call during a run compiles anything, and the
+# shared loops (blocksim.backends.numba.loops) can call them by address.
 SIG_RHS = "void(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
-SIG_RHS_FINITE = "boolean(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
 SIG_OUTPUTS = "void(float64, float64[::1], float64[::1], float64[::1])"
 SIG_HIT = "void(float64, float64[::1], float64[::1], float64[::1], int64[::1])"
 SIG_GUARDS = "void(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
-SIG_INTEGRATE = ("int64(float64[::1], float64[::1], boolean[::1], int64, int64, boolean, "
-                 "float64[::1], float64[::1], float64[::1], float64[:, ::1], int64[::1], "
-                 "float64[::1], float64[:, ::1], float64[:, ::1], int64[::1])")
-#: The fixed-step loop of a plan with sample rates: also the hit row of every grid point
-#: (-1: none) and the due flags of every hit (blocksim.run.hits).
-SIG_INTEGRATE_HYBRID = SIG_INTEGRATE[:-1] + ", int64[::1], int64[:, ::1])"
-#: ... and of a plan with guards: each guard's side and level (updated in place), direction,
-#: and a buffer for the guards' values (blocksim.run.events).
-GUARD_ARGS = ", float64[::1], float64[::1], float64[::1], float64[::1])"
-
-
-def loop_signature(hybrid: bool, guards: bool) -> str:
-    """The fixed-step loop's signature for a plan with or without rates and guards."""
-    sig = SIG_INTEGRATE_HYBRID if hybrid else SIG_INTEGRATE
-    return sig[:-1] + GUARD_ARGS if guards else sig
 
 
 @dataclass
@@ -102,81 +76,6 @@ class Generated:
     n_work: int
     # line number (1-based) of each generated call statement -> leaf index
     line_leaf: dict[int, int] = field(default_factory=dict)
-
-
-_LOOP = '''
-
-@njit(cache=True)
-def rhs_finite(t, X, dX, P, W):
-    """rhs, then whether X and dX are all finite (for the adaptive solvers)."""
-    rhs(t, X, dX, P, W)
-    for m in range(X.shape[0]):
-        if not (math.isfinite(X[m]) and math.isfinite(dX[m])):
-            return False
-    return True
-
-
-@njit(cache=True)
-def integrate(grid, t_hi_of, log_mask, i0, i1, rk4, X, P, W, K, keep, TLOG, XLOG, YLOG, ST):
-    """Steps i0 .. i1-1 of a fixed-step run; the arithmetic of blocksim.run.solvers.integrate_fixed.
-
-    Returns 0 when done, 1 when a logged output is not finite at step ST[0], 2 when the
-    state is not finite after step ST[0]. ST[1] counts the samples logged so far; on an
-    exception ST[0] is the step that raised.
-    """
-    n = X.shape[0]
-    nk = keep.shape[0]
-    k1 = K[0]
-    k2 = K[1]
-    k3 = K[2]
-    k4 = K[3]
-    xs = K[4]
-    j = ST[1]
-    for i in range(i0, i1):
-        ST[0] = i
-        t = grid[i]
-        h = grid[i + 1] - t
-        t_hi = t_hi_of[i]
-        rhs(t, X, k1, P, W)
-        if log_mask[i]:
-            outputs(t, X, P, W)
-            for m in range(NY):
-                if not math.isfinite(W[m]):
-                    return 1
-            TLOG[j] = t
-            for m in range(n):
-                XLOG[j, m] = X[m]
-            for m in range(nk):
-                YLOG[j, m] = W[keep[m]]
-            j += 1
-            ST[1] = j
-        if rk4:
-            hh = 0.5 * h
-            th = t + hh
-            for m in range(n):
-                xs[m] = k1[m] * hh + X[m]
-            rhs(th, xs, k2, P, W)
-            for m in range(n):
-                xs[m] = k2[m] * hh + X[m]
-            rhs(th, xs, k3, P, W)
-            for m in range(n):
-                xs[m] = k3[m] * h + X[m]
-            rhs(t_hi, xs, k4, P, W)
-            h6 = h / 6.0
-            for m in range(n):
-                d = ((k1[m] + k4[m]) + (k2[m] + k3[m]) * 2.0) * h6
-                xs[m] = X[m]
-                X[m] += d
-        else:
-            for m in range(n):
-                xs[m] = X[m]
-                X[m] += k1[m] * h
-        for m in range(n):
-            if not math.isfinite(X[m]):
-                return 2
-    ST[0] = i1
-    return 0
-'''
 
 
 def generate(plan: ExecutionPlan, name: str) -> Generated:
@@ -302,10 +201,9 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
             line_leaf[len(src)] = li
 
     def function(fname: str, sig: str, args: str, doc: str,
-                 items: list[tuple[list[str], int]], inline_lines: int = 0) -> None:
+                 items: list[tuple[list[str], int]]) -> None:
         # One function, or for a large diagram a sequence of part functions called in order
-        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size. A function
-        # of at most inline_lines lines is inlined into its callers (INLINE_RHS_LINES).
+        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size.
         groups: list[list[tuple[list[str], int]]] = [[]]
         size = 0
         for item in items:
@@ -314,7 +212,6 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                 size = 0
             groups[-1].append(item)
             size += len(item[0])
-        inline = ", forceinline=True" if len(groups) == 1 and size <= inline_lines else ""
         if len(groups) > 1:
             for g, group in enumerate(groups):
                 src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {fname}_{g}({args}):",
@@ -322,7 +219,7 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                 for lines, li in group:
                     emit(lines, li)
                 src.append("    return")
-        src.extend(["", "", f'@njit("{sig}", cache=True{inline})', f"def {fname}({args}):",
+        src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {fname}({args}):",
                     f'    """{doc}"""'])
         if len(groups) > 1:
             src.extend(f"    {fname}_{g}({args})" for g in range(len(groups)))
@@ -336,10 +233,9 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
              "dX = x'(t, X): the calls that reach a state derivative, then the derivatives.",
              [(per_call[k], steps[k].leaf) for k in range(len(steps)) if steps[k].in_rhs]
              + [(lines, s.leaf) for lines, s in zip(per_state, plan.derivative_steps,
-                                                    strict=True)], INLINE_RHS_LINES)
+                                                    strict=True)])
     function("outputs", SIG_OUTPUTS, "t, X, P, W", "Every output into W[:NY] (for logging).",
              [(per_call[k], steps[k].leaf) for k in range(len(steps))])
-    loop = _LOOP
     for g, grp in enumerate(plan.groups):
         function(f"grp{g}", SIG_RHS, "t, X, dX, P, W",
                  f"The derivatives of the sampled group {grp.name!r} (its outputs live).",
@@ -349,13 +245,11 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
         function("hit", SIG_HIT, "t, X, P, W, D",
                  "One sample hit at t on X in place (blocksim.plan.hybrid; D: due flags).",
                  hit_items)
-        loop = hybrid_loop(_LOOP)
     if plan.n_guards:
-        loop = guard_loop(loop, plan.hybrid)
         function("guards", SIG_GUARDS, "t, X, P, W, G",
                  "Every output into W[:NY], then the guards into G.",
                  [(per_call[k], steps[k].leaf) for k in range(len(steps))] + guard_items)
-    source = "\n".join(src) + "\n" + loop + rk45_source()
+    source = "\n".join(src) + "\n"
     return Generated(source, kernels, n_work, line_leaf)
 
 
@@ -397,63 +291,6 @@ def _hit_items(plan: ExecutionPlan, per_call: list[list[str]], step_lines: Any,
             lines += [f"        X[{j}] = GN{g}[{j}]" for j in range(sl.start, sl.stop)]
         items.append((lines, grp.derivative_steps[0].leaf))
     return items
-
-
-def hybrid_loop(loop: str) -> str:
-    """The fixed-step loop calling ``hit`` at the grid points ``HR`` flags (status 3: the
-    state is not finite after the hit of step ``ST[0]``; ``ST[2]`` is 1 inside a hit)."""
-    head = "def integrate(grid, t_hi_of, log_mask, i0, i1, rk4, X, P, W, K, keep, TLOG, XLOG, "
-    assert head in loop
-    out = loop.replace(head + "YLOG, ST):", head + "YLOG, ST, HR, DUE):", 1)
-    anchor = "        t_hi = t_hi_of[i]\n"
-    body = ("        if HR[i] >= 0:\n"
-            "            for m in range(n):\n"
-            "                xs[m] = X[m]\n"
-            "            ST[2] = 1\n"
-            "            hit(t, X, P, W, DUE[HR[i]])\n"
-            "            ST[2] = 0\n"
-            "            for m in range(n):\n"
-            "                if not math.isfinite(X[m]):\n"
-            "                    return 3\n")
-    assert anchor in out
-    return out.replace(anchor, anchor + body, 1)
-
-
-_SIDES = ("{i}for q in range(G.shape[0]):\n"
-          "{i}    rel = G[q] - LEVEL[q]\n"
-          "{i}    if rel > 0.0:\n"
-          "{i}        SIDE[q] = 1.0\n"
-          "{i}    elif rel < 0.0:\n"
-          "{i}        SIDE[q] = -1.0\n"
-          "{i}    if LEVEL[q] != 0.0 and SIDE[q] * G[q] > 0.0:\n"
-          "{i}        LEVEL[q] = 0.0\n")
-
-
-def guard_loop(loop: str, hybrid: bool) -> str:
-    """The fixed-step loop checking the guards after every step (blocksim.run.events): it
-    returns 4 at a crossing in a guard's direction after step ``ST[0]`` (the step's start
-    state in ``K[4]``, ``f`` there in ``K[0]``, its end in ``X``), for Python to locate the
-    event; otherwise it updates the guards' sides, as after a hit."""
-    tail = "YLOG, ST, HR, DUE):" if hybrid else "YLOG, ST):"
-    assert tail in loop
-    out = loop.replace(tail, tail[:-2] + ", SIDE, LEVEL, DIRS, G):", 1)
-    if hybrid:
-        anchor = "            ST[2] = 0\n"
-        assert anchor in out
-        out = out.replace(anchor, anchor + "            guards(t, X, P, W, G)\n"
-                          + _SIDES.format(i="            "), 1)
-    anchor = ("            if not math.isfinite(X[m]):\n"
-              "                return 2\n    ST[0] = i1\n")
-    assert anchor in out
-    check = ("        guards(grid[i + 1], X, P, W, G)\n"
-             "        for q in range(G.shape[0]):\n"
-             "            s = SIDE[q]\n"
-             "            if s != 0.0 and s * (G[q] - LEVEL[q]) <= 0.0 and (\n"
-             "                    DIRS[q] == 0.0 or DIRS[q] == -s):\n"
-             "                ST[0] = i\n"
-             "                return 4\n" + _SIDES.format(i="        "))
-    head = anchor[:-len("    ST[0] = i1\n")]
-    return out.replace(anchor, head + check + "    ST[0] = i1\n", 1)
 
 
 def _contiguous(idx: np.ndarray) -> bool:

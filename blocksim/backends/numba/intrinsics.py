@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
@@ -37,3 +40,60 @@ def view(typingctx, arr, start, stop):
         return out._getvalue()
 
     return arr(arr, start, stop), codegen
+
+
+def _pointer_call(name: str, n_args: int, int_last: bool = False) -> Any:
+    """An intrinsic ``name(addr, a0, ..., a{n_args-1})`` calling the compiled function at
+    address ``addr`` with numba's own calling convention (what a linked call does, through a
+    pointer instead of a symbol): a float64 time, then C-contiguous 1-D arrays, float64 (the
+    last int64 when ``int_last``). Exceptions the callee raises propagate to the caller as
+    from a linked call. The callee must be compiled for exactly these types (explicit
+    signatures of the generated module; :func:`address`)."""
+    arr = types.Array(types.float64, 1, "C")
+    last = types.Array(types.int64, 1, "C") if int_last else arr
+    expected = (types.float64, *([arr] * (n_args - 2)), last)
+
+    def typing(addr: Any, argtys: tuple[Any, ...]) -> Any:
+        if not isinstance(addr, types.Integer) or argtys != expected:
+            return None
+
+        def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202 - numba's
+            fnty = context.call_conv.get_function_type(types.none, expected)
+            fnptr = builder.inttoptr(args[0], fnty.as_pointer())
+            status, _ = context.call_conv.call_function(builder, fnptr, types.none, expected,
+                                                        args[1:])
+            with cgutils.if_unlikely(builder, status.is_error):
+                context.call_conv.return_status_propagate(builder, status)
+            return context.get_dummy_value()
+
+        return types.none(addr, *argtys), codegen
+
+    if n_args == 4:
+        def typer(typingctx, addr, a0, a1, a2, a3):  # noqa: ANN001, ANN202 - numba's
+            return typing(addr, (a0, a1, a2, a3))
+    else:
+        def typer(typingctx, addr, a0, a1, a2, a3, a4):  # noqa: ANN001, ANN202 - numba's
+            return typing(addr, (a0, a1, a2, a3, a4))
+
+    typer.__name__ = typer.__qualname__ = name
+    return intrinsic(typer)
+
+
+#: ``call_rhs(addr, t, X, dX, P, W)``: a generated module's ``rhs`` (or ``guards``) by address.
+call_rhs = _pointer_call("call_rhs", 5)
+#: ``call_outputs(addr, t, X, P, W)``: a generated module's ``outputs`` by address.
+call_outputs = _pointer_call("call_outputs", 4)
+#: ``call_hit(addr, t, X, P, W, D)``: a generated module's ``hit`` by address.
+call_hit = _pointer_call("call_hit", 5, int_last=True)
+
+
+def address(dispatcher: Any) -> int:
+    """The machine-code address of ``dispatcher``'s only compiled version (numba's calling
+    convention, for :data:`call_rhs` and its kin). The dispatcher must stay alive while the
+    address is used (the compiled plan holds its module)."""
+    sigs = dispatcher.signatures
+    if len(sigs) != 1:
+        raise RuntimeError(f"{dispatcher.py_func.__qualname__} has {len(sigs)} compiled "
+                           "versions, not exactly one")
+    cres = dispatcher.overloads[sigs[0]]
+    return int(cres.library.get_pointer_to_function(cres.fndesc.mangled_name))

@@ -1,4 +1,4 @@
-"""The compiled module of one model's execution plan: build it (or load it), prepare its loops."""
+"""The compiled module of one model's execution plan: build it (or load it), bind the loops."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from blocksim.backends.numba import cache
-from blocksim.backends.numba.codegen import SIG_RHS_FINITE, Generated, generate, loop_signature
+from blocksim.backends.numba import cache, loops
+from blocksim.backends.numba.codegen import Generated, generate
 from blocksim.backends.numba.convert import Converter
 from blocksim.backends.numba.intrinsics import view
-from blocksim.backends.numba.rk45 import SIG_RK45
 from blocksim.backends.numba.rk45 import applies as rk45_applies
 from blocksim.errors import FastPathError
 from blocksim.plan import ExecutionPlan
@@ -77,9 +76,11 @@ def _leaf_label(plan: ExecutionPlan, li: int) -> str:
     return f"'{plan.layout.leaves[li]}' ({plan.layout.blocks[li].type_name})"
 
 
-def build_plan(plan: ExecutionPlan, name: str) -> FastPlan:
+def build_plan(plan: ExecutionPlan, name: str, solver: str | None = None) -> FastPlan:
     """Generate, compile (or load from the disk cache) the module of ``plan`` (diagram
-    ``name``).
+    ``name``). With ``solver`` (the run's), the loop it needs is compiled meanwhile in a
+    worker process when neither it nor the module is cached
+    (:func:`blocksim.backends.numba.loops.compile_ahead`).
 
     Raises:
         FastPathError: numba is missing, a block is declared not compilable, numba rejects
@@ -88,7 +89,7 @@ def build_plan(plan: ExecutionPlan, name: str) -> FastPlan:
             can always fall back to the plain path.
     """
     try:
-        return _build(plan, name)
+        return _build(plan, name, solver)
     except FastPathError:
         raise
     except Exception as exc:  # never let the optional path break a run: say why instead
@@ -96,7 +97,7 @@ def build_plan(plan: ExecutionPlan, name: str) -> FastPlan:
                             f"{type(exc).__name__}: {_first_line(exc)}") from exc
 
 
-def _build(plan: ExecutionPlan, name: str) -> FastPlan:
+def _build(plan: ExecutionPlan, name: str, solver: str | None) -> FastPlan:
     try:
         import numba  # noqa: F401
     except ImportError:
@@ -113,6 +114,25 @@ def _build(plan: ExecutionPlan, name: str) -> FastPlan:
     if why is not None:
         raise FastPathError(why)
     t0 = _time.perf_counter()
+    gen, namespace, key = _generated(plan, name)
+    fresh = not cache.is_loaded(key) and not cache.module_path(key).exists()
+    path = cache.module_file(key, gen.source)
+    if fresh and solver is not None:  # compiled here from scratch: the loop meanwhile
+        loops.compile_ahead(loops.needed(plan.hybrid, bool(plan.n_guards), solver))
+    try:
+        mod, reused = cache.load_module(path, key, namespace)
+    except Exception as exc:  # numba rejected something: find which block, then report it
+        raise _rejected(plan, name, gen, namespace, exc) from None
+    hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.rhs, mod.outputs))
+    info = {"used": True, "file": str(path), "compile_s": _time.perf_counter() - t0,
+            "cache": "memory" if reused else ("hit" if hits else "miss")}
+    return FastPlan(plan, name, mod, gen, info)
+
+
+def _generated(plan: ExecutionPlan, name: str) -> tuple[Generated, dict[str, Any], str]:
+    """The module's source, its namespace (the converted kernels, not compiled yet) and its
+    cache key."""
+    lay = plan.layout
     gen = generate(plan, name)
     n_calls = len(plan.output_steps) + len(plan.derivative_steps)
     conv = Converter(ir_inline=n_calls <= IR_INLINE_MAX_CALLS)
@@ -122,16 +142,47 @@ def _build(plan: ExecutionPlan, name: str) -> FastPlan:
                                        aliases=lay.blocks[ref.leaf].compiled_aliases)
     namespace["LayoutError"] = LayoutError
     namespace["_view"] = view
-    key = cache.module_key(gen.source, conv.fingerprint())
-    path = cache.module_file(key, gen.source)
+    return gen, namespace, cache.module_key(gen.source, conv.fingerprint())
+
+
+_EAGER = re.compile(r'@njit\("[^"]*", cache=True\)\ndef (\w+)\(')
+
+
+def module_cached(plan: ExecutionPlan, name: str, solver: str | None = None) -> bool | None:
+    """Whether the compiled module of ``plan`` (diagram ``name``) and the loop a run with
+    ``solver`` needs are ready without compiling: imported in this process, or in the disk
+    cache (the module file and numba's index of each of its functions; the shared loop's
+    index). ``None``: it cannot be told, because numba is missing or the plan cannot be
+    compiled (:func:`build_plan` then says why). Generates the module's source and
+    fingerprints its kernels (milliseconds); compiles and writes nothing."""
     try:
-        mod, reused = cache.load_module(path, key, namespace)
-    except Exception as exc:  # numba rejected something: find which block, then report it
-        raise _rejected(plan, name, gen, namespace, exc) from None
-    hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.rhs, mod.outputs))
-    info = {"used": True, "file": str(path), "compile_s": _time.perf_counter() - t0,
-            "cache": "memory" if reused else ("hit" if hits else "miss")}
-    return FastPlan(plan, name, mod, gen, info)
+        import numba  # noqa: F401
+    except ImportError:
+        return None
+    if too_large(plan, name) is not None or not all(
+            getattr(b, "compilable", True) for b in plan.layout.blocks):
+        return None
+    try:
+        gen, _, key = _generated(plan, name)
+    except Exception:  # the build fails too, and says why
+        return None
+    if not cache.is_loaded(key):
+        path = cache.module_path(key)
+        if not (path.exists() and all(cache.numba_index(path, fn)
+                                      for fn in _EAGER.findall(gen.source))):
+            return False
+    hybrid, guards = plan.hybrid, bool(plan.n_guards)
+    if solver is None or (guards and solver not in _fixed_step()):
+        return True
+    loop = (loops.loop_name(hybrid, guards) if solver in _fixed_step()
+            else "rk45" if solver == "RK45" else "rhs_finite")
+    return loops.is_cached(loop)
+
+
+def _fixed_step() -> tuple[str, ...]:
+    from blocksim.run.solvers import FIXED_STEP
+
+    return tuple(FIXED_STEP)
 
 
 def _rejected(plan: ExecutionPlan, name: str, gen: Generated, namespace: dict[str, Any],
@@ -211,6 +262,10 @@ class FastPlan:
         self.n_outputs = plan.layout.n_outputs
         self._lock = threading.Lock()
         self._ready: dict[str, Any] = {}
+        #: the addresses of the module's rhs, outputs, hit and guards (the loops call them)
+        self.addresses = loops.addresses(module.rhs, module.outputs,
+                                         getattr(module, "hit", None),
+                                         getattr(module, "guards", None))
 
     def bind(self, P: np.ndarray) -> FastRun:
         """The compiled functions of one run with parameter vector ``P``."""
@@ -219,7 +274,8 @@ class FastPlan:
         return FastRun(self, P)
 
     def _prepare(self, attr: str, signature: str, what: str) -> Any:
-        """Compile (or load) the module's function ``attr`` once; returns it."""
+        """The shared loop ``attr`` (:mod:`blocksim.backends.numba.loops`), compiled or loaded
+        once per process, bound to this module's functions; returns it."""
         fn = self._ready.get(attr)
         if fn is not None:
             return fn
@@ -227,25 +283,26 @@ class FastPlan:
             if attr in self._ready:
                 return self._ready[attr]
             t0 = _time.perf_counter()
-            fn = getattr(self.module, attr)
             try:
-                fn.compile(signature)
+                loop, how = loops.prepare(attr, signature)
             except Exception as exc:  # the same code for every diagram: unexpected
                 raise FastPathError(f"{self.name}: numba cannot compile the {what}: "
                                     f"{_first_line(exc)}") from exc
             if attr != "rhs_finite":
                 self.info["loop_compile_s"] = _time.perf_counter() - t0
-                self.info["loop_cache"] = "hit" if sum(fn.stats.cache_hits.values()) else "miss"
+                self.info["loop_cache"] = how
+            fn = loops.bind(loop, self.addresses, self.n_outputs)
             self._ready[attr] = fn
         return fn
 
     def prepare_finite(self) -> Any:
-        """Compile (or load) ``rhs_finite`` (scipy's adaptive solvers call it); returns it.
+        """Compile (or load) ``rhs_finite(t, X, dX, P, W)`` (scipy's adaptive solvers call
+        it); returns it.
 
         Raises:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
-        return self._prepare("rhs_finite", SIG_RHS_FINITE, "rhs_finite")
+        return self._prepare("rhs_finite", loops.SIG_RHS_FINITE, "rhs_finite")
 
     def prepare_loop(self) -> Any:
         """Compile (or load) the fixed-step loop now; returns it.
@@ -253,8 +310,9 @@ class FastPlan:
         Raises:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
-        sig = loop_signature(self.plan.hybrid, bool(self.plan.n_guards))
-        return self._prepare("integrate", sig, "fixed-step loop")
+        hybrid, guards = self.plan.hybrid, bool(self.plan.n_guards)
+        return self._prepare(loops.loop_name(hybrid, guards),
+                             loops.loop_signature(hybrid, guards), "fixed-step loop")
 
     def prepare_rk45(self) -> Any:
         """Compile (or load) the compiled RK45 loop now; returns it.
@@ -262,7 +320,7 @@ class FastPlan:
         Raises:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
-        return self._prepare("rk45", SIG_RK45, "RK45 loop")
+        return self._prepare("rk45", loops.SIG_RK45_LOOP, "RK45 loop")
 
     def rk45_applies(self, settings: RunSettings) -> bool:
         """Whether the compiled RK45 loop reproduces scipy's RK45 for these settings (it does
@@ -273,4 +331,4 @@ class FastPlan:
 
 
 __all__ = ["FAST_MAX_CALLS", "FastPlan", "LayoutError", "build_plan", "fast_max_calls",
-           "too_large"]
+           "module_cached", "too_large"]

@@ -1,9 +1,10 @@
-"""scipy's RK45 (Dormand–Prince 5(4)) compiled into the generated module, and its Python driver.
+"""scipy's RK45 (Dormand–Prince 5(4)) compiled once per machine, and its Python driver.
 
 The AHV main job takes ~27 000 RK45 steps per 300 s run; through ``scipy.integrate.RK45`` each
 step costs ~80 µs of Python (array temporaries, method calls, the dense-output object) around
 six compiled right-hand-side calls of 1-5 µs. :func:`rk45_source` is that solver written for
-numba and appended to every generated module (it calls the module's ``rhs`` and ``outputs``),
+numba, part of the shared loop module (:mod:`blocksim.backends.numba.loops`: it calls a
+diagram's ``rhs`` and ``outputs`` by address),
 and :func:`integrate_rk45` drives it piece by piece exactly as
 :func:`blocksim.run.solvers.integrate_adaptive` drives scipy's solver:
 
@@ -65,8 +66,8 @@ BUF_XS, BUF_YN, BUF_Y, BUF_YD = range(4)
 (ST_RUNNING, ST_DONE, ST_NONFINITE, ST_LOG_NONFINITE, ST_TOO_SMALL, ST_PAST_TROUBLE,
  ST_BELOW_FLOOR) = range(7)
 
-# The helpers are inlined into rk45 (numba IR): a separate dispatcher that calls rhs or
-# outputs would link and compile their whole code once more.
+# The helpers are inlined into rk45 (numba IR). FN holds the addresses of the diagram's rhs
+# and outputs (blocksim.backends.numba.loops), NY its number of outputs.
 _TEMPLATE = '''
 
 # -- RK45: scipy.integrate.RK45 compiled (blocksim.backends.numba.rk45) ----------------------
@@ -92,13 +93,13 @@ def _dot_qp(Q, p, out):
 
 
 @njit(cache=True, inline="always")
-def _rk45_fun(t, x, out, S, I, buf, P, W):
+def _rk45_fun(FN, t, x, out, S, I, buf, P, W):
     """One evaluation as integrate_adaptive's fun: counted (before the call, as scipy counts),
     time clamped below the piece's end, then x and out checked finite."""
     S[{S_TF}] = t
     I[{I_BUF}] = buf
     I[{I_NFEV}] += 1
-    rhs(t if t < S[{S_B}] else S[{S_BM}], x, out, P, W)
+    call_rhs(FN[0], t if t < S[{S_B}] else S[{S_BM}], x, out, P, W)
     for m in range(x.shape[0]):
         if not (math.isfinite(x[m]) and math.isfinite(out[m])):
             return False
@@ -106,14 +107,14 @@ def _rk45_fun(t, x, out, S, I, buf, P, W):
 
 
 @njit(cache=True, inline="always")
-def _rk45_log(tk, x, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
+def _rk45_log(FN, NY, tk, x, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
     """Log sample tk of state x (copied to YD first, so a fault names this state)."""
     n = YD.shape[0]
     for m in range(n):
         YD[m] = x[m]
     S[{S_TF}] = tk
     I[{I_BUF}] = {BUF_YD}
-    outputs(tk if (tk < S[{S_B}] or final) else S[{S_BM}], YD, P, W)
+    call_outputs(FN[1], tk if (tk < S[{S_B}] or final) else S[{S_BM}], YD, P, W)
     for m in range(NY):
         if not math.isfinite(W[m]):
             return False
@@ -128,7 +129,7 @@ def _rk45_log(tk, x, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
 
 
 @njit(cache=True)
-def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, T, keep,
+def rk45(FN, NY, te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, T, keep,
          TLOG, XLOG, YLOG, P, W):
     """Up to max_steps accepted RK45 steps of one piece; scipy.integrate.RK45's arithmetic.
 
@@ -157,12 +158,12 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
         if start == 1:
             k = I[{I_NEXT}]
             while k < nte and te[k] <= S[{S_T}]:
-                if not _rk45_log(te[k], Y, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
+                if not _rk45_log(FN, NY, te[k], Y, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
                     return {ST_LOG_NONFINITE}
                 k += 1
                 I[{I_NEXT}] = k
         t0 = S[{S_T}]
-        if not _rk45_fun(t0, Y, F, S, I, {BUF_Y}, P, W):
+        if not _rk45_fun(FN, t0, Y, F, S, I, {BUF_Y}, P, W):
             return {ST_NONFINITE}
         if first_step > 0.0:
             S[{S_H}] = first_step
@@ -184,7 +185,7 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
             for m in range(n):
                 XS[m] = Y[m] + h0 * F[m]
             f1 = K[1]
-            if not _rk45_fun(t0 + h0, XS, f1, S, I, {BUF_XS}, P, W):
+            if not _rk45_fun(FN, t0 + h0, XS, f1, S, I, {BUF_XS}, P, W):
                 return {ST_NONFINITE}
             for m in range(n):
                 R[m] = (f1[m] - F[m]) / (atol + abs(Y[m]) * rtol)
@@ -228,12 +229,12 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
                 _dot_kt(K, s, _RK45_A[s, :s], DY)
                 for m in range(n):
                     XS[m] = Y[m] + DY[m] * h
-                if not _rk45_fun(t + _RK45_C[s] * h, XS, K[s], S, I, {BUF_XS}, P, W):
+                if not _rk45_fun(FN, t + _RK45_C[s] * h, XS, K[s], S, I, {BUF_XS}, P, W):
                     return {ST_NONFINITE}
             _dot_kt(K, 6, _RK45_B, DY)
             for m in range(n):
                 YN[m] = Y[m] + h * DY[m]
-            if not _rk45_fun(t + h, YN, K[6], S, I, {BUF_YN}, P, W):
+            if not _rk45_fun(FN, t + h, YN, K[6], S, I, {BUF_YN}, P, W):
                 return {ST_NONFINITE}
             _dot_kt(K, 7, _RK45_E, DY)
             for m in range(n):
@@ -268,7 +269,7 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
             while k < nte and te[k] <= t_new:
                 tk = te[k]
                 if tk == t_new:
-                    ok = _rk45_log(tk, YN, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W)
+                    ok = _rk45_log(FN, NY, tk, YN, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W)
                 else:
                     x = (tk - t) / h
                     PV[0] = x
@@ -278,7 +279,7 @@ def rk45(te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, 
                     _dot_qp(Q, PV, DY)
                     for m in range(n):
                         XS[m] = h * DY[m] + Y[m]
-                    ok = _rk45_log(tk, XS, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W)
+                    ok = _rk45_log(FN, NY, tk, XS, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W)
                 if not ok:
                     return {ST_LOG_NONFINITE}
                 k += 1
@@ -330,7 +331,7 @@ def _tableau() -> str:
 
 
 def rk45_source() -> str:
-    """The compiled RK45 loop's source, appended to the generated module."""
+    """The compiled RK45 loop's source (part of :mod:`blocksim.backends.numba.loops`)."""
     names = {k: str(v) for k, v in globals().items()
              if k.startswith(("S_", "I_", "BUF_", "ST_")) and isinstance(v, int)}
     src = _TEMPLATE.replace("{TABLEAU}", _tableau())
