@@ -13,6 +13,7 @@ the locals. Outputs go to ``Y`` only in ``outputs(t, X)``.
 
 from __future__ import annotations
 
+import re
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -26,6 +27,11 @@ from blocksim.plan import ExecutionPlan, Step
 
 #: Specialisations kept per model, keyed by the parameter values baked into them.
 CACHE_SIZE = 4
+#: A state's local name in the generated source.
+_X_NAME = re.compile(r"\bx(\d+)\b")
+#: Above this many literal zero derivatives (the discrete states and held outputs, e.g. a
+#: delay's buffer), ``dX`` is filled with zeros and only the other entries are written.
+SPARSE_ZEROS = 64
 
 
 class InlinedBackend:
@@ -206,23 +212,40 @@ def generate_inlined(plan: ExecutionPlan, name: str, P: np.ndarray) -> Generated
 
     def head(body: list[str]) -> list[str]:
         text = "\n".join(body)
+        used = sorted(j for j in {int(k) for k in _X_NAME.findall(text)} if j < n_states)
         names = ", ".join(f"x{j}" for j in range(n_states))
+        if 2 * len(used) < n_states:  # a few states (e.g. beside a delay's buffer): by index
+            lists = ["    XL = tolist(X)"] if used or "XL[" in text else []
+            return [*lists, *(f"    x{j} = XL[{j}]" for j in used), *body]
         if "XL[" in text:  # an ordinary call takes its states as a slice of the list
             return ["    XL = tolist(X)", *([f"    {names}, = XL"] if names else []), *body]
-        if any(f"x{j}" in text for j in range(n_states)):
+        if used:
             return [f"    {names}, = tolist(X)", *body]
         return body
+
+    def write_dx(target: str) -> list[str]:
+        # Mostly literal zeros: one fill, then the other entries; else one tuple.
+        zero = literal(0.0, namer)
+        if sum(v == zero for v in d_out) <= SPARSE_ZEROS:
+            return [f"    {target}[:] = ({', '.join(d_out)},)"]
+        return [f"    {target}.fill(0.0)",
+                *(f"    {target}[{j}] = {v}" for j, v in enumerate(d_out) if v != zero)]
 
     out_body = function(plan.output_steps, False)
     rhs_body = function(plan.rhs_output_steps, True)
     dx = f"({', '.join(d_out)},)"
     # rhs_new serves scipy's solvers, which want a new array per call: one array built
-    # from the values costs less than allocating one and copying into it.
+    # from the values costs less than allocating one and copying into it (unless most of
+    # them are zeros).
+    sparse = write_dx("dX") if d_out else []
+    if len(sparse) > 1:
+        static["empty"] = np.empty
+        new = [f"    dX = empty({n_states})", *write_dx("dX"), "    return dX"]
+    else:
+        new = [f"    return array({dx if d_out else '()'}, FLOAT)"]
     src = ["def outputs(t, X):", *head(out_body), "    return Y", "",
-           "def rhs(t, X, dX):", *head(rhs_body), *([f"    dX[:] = {dx}"] if d_out else []),
-           "    return dX", "",
-           "def rhs_new(t, X):", *head(rhs_body), f"    return array({dx if d_out else '()'}, "
-           "FLOAT)", ""]
+           "def rhs(t, X, dX):", *head(rhs_body), *sparse, "    return dX", "",
+           "def rhs_new(t, X):", *head(rhs_body), *new, ""]
     return GeneratedCode("\n".join(src), f"<blocksim inlined plan of {name!r}>", static, buffers,
                          params, lay.n_outputs, info={"inlined_blocks": sorted(inlined)})
 
