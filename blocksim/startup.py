@@ -11,6 +11,7 @@ for the ``blocksim`` package, before any module of ours runs, are out of reach.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import signal
@@ -18,6 +19,7 @@ import sys
 import threading
 from collections.abc import Iterator
 from types import TracebackType
+from typing import NoReturn
 
 
 def is_console_script() -> bool:
@@ -26,6 +28,34 @@ def is_console_script() -> bool:
     main = sys.modules.get("__main__")
     name = os.path.basename(getattr(main, "__file__", None) or "")
     return name in ("blocksim", "blocksim.exe", "blocksim-script.py")
+
+
+def is_command() -> bool:
+    """Whether the running program is the ``blocksim`` command: the console script or
+    ``python -m blocksim``."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    return is_console_script() or getattr(spec, "name", None) == "blocksim.__main__"
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the command with exit code ``code`` without the interpreter's teardown.
+
+    The standard streams are flushed and the :mod:`atexit` handlers run as at any exit; what
+    is skipped is the teardown after them, which frees every module's objects one by one: once
+    numba's compiled modules are loaded that takes about a second (LLVM's code and
+    metadata), time in which the command has nothing left to do. When a thread other than
+    daemon threads is still running, the process ends the usual way (Python waits for it).
+    """
+    others = [t for t in threading.enumerate()
+              if t is not threading.current_thread() and not t.daemon]
+    if others or threading.current_thread() is not threading.main_thread():
+        sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed or broken stream: nothing to flush
+            stream.flush()
+    atexit._run_exitfuncs()
+    os._exit(code)
 
 
 def _hook(kind: type[BaseException], value: BaseException,
@@ -65,4 +95,5 @@ def sigint_blocked() -> Iterator[None]:
         block(signal.SIG_SETMASK, old)
 
 
-__all__ = ["is_console_script", "loud_interrupts", "quiet_interrupts", "sigint_blocked"]
+__all__ = ["exit_now", "is_command", "is_console_script", "loud_interrupts", "quiet_interrupts",
+           "sigint_blocked"]

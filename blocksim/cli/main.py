@@ -30,7 +30,7 @@ from blocksim.cli.common import (
 )
 from blocksim.cli.progress import PROGRESS_DELAY
 from blocksim.errors import BlocksimError, DiagramError, SimulationError
-from blocksim.startup import loud_interrupts
+from blocksim.startup import exit_now, is_command, loud_interrupts
 
 
 def command(module: str, name: str) -> Callable[[argparse.Namespace], int]:
@@ -213,7 +213,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     A Ctrl-C at any point, while the command's modules load too, prints one line and
     returns :data:`EXIT_INTERRUPT` (130), without a traceback.
+
+    As the program itself (the console script or ``python -m blocksim``, reading
+    ``sys.argv``) it ends the process with that code instead of returning
+    (:func:`blocksim.startup.exit_now`: streams flushed, :mod:`atexit` handlers run, the
+    interpreter's second-long teardown of the loaded compiled modules skipped).
     """
+    code = run_command(argv)
+    if argv is None and is_command():
+        exit_now(code)
+    return code
+
+
+def run_command(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``), run the command; its exit code."""
     args: argparse.Namespace | None = None
     try:
         loud_interrupts()  # the start-up hook's work is done: Ctrl-C is handled here now
