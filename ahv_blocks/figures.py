@@ -115,23 +115,85 @@ def figure_rows(num: int) -> int:
     return 2 if kind in ("ndo", "est", "ref") else len(series)
 
 
+#: Ticks made with each axes (x, y): as many as Figs. 3-19 draw (x: 0 to 300 s, 9 with the
+#: two beyond the limits; y: 5 to 9). A tick is about a dozen artists, about 1.5 ms each to
+#: make: made with the figure, before the runs come in, not in the final draw.
+TICKS_X, TICKS_Y = 9, 8
+
+
 def new_figure(num: int) -> tuple[Any, np.ndarray]:
-    """An empty Figure ``num`` on an Agg canvas, in the shared layout: ``(fig, axes)``."""
-    # The Agg canvas directly, not pyplot: no global backend switch, no figure manager to
-    # close, and the same output whatever backend an interactive session has selected.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    """An empty Figure ``num`` on an Agg canvas, in the shared layout, with its grid, ticks,
+    x label and title (everything that does not depend on the runs): ``(fig, axes)``."""
     from matplotlib.figure import Figure
 
+    stem, title, _series, _kind = FIGURES[num]
     nrows = figure_rows(num)
     height = ROW_IN * nrows
-    fig = Figure(figsize=(WIDTH_IN, height))
-    FigureCanvasAgg(fig)
+    fig = Figure(figsize=(WIDTH_IN, height), dpi=DPI)
+    _canvas_class()(fig)
     axes_h = (height - TOP_IN - BOTTOM_IN - GAP_IN * (nrows - 1)) / nrows
     axes = fig.subplots(nrows, 1, sharex=True, squeeze=False, gridspec_kw={
         "left": LEFT_IN / WIDTH_IN, "right": 1 - RIGHT_IN / WIDTH_IN,
         "top": 1 - TOP_IN / height, "bottom": BOTTOM_IN / height,
         "hspace": GAP_IN / axes_h})[:, 0]
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.xaxis.get_major_ticks(TICKS_X)
+        ax.yaxis.get_major_ticks(TICKS_Y)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"Fig. {num}. {title}", fontsize=10)
     return fig, axes
+
+
+def warm_up() -> None:
+    """Import what drawing a figure needs and load its font (a figure worker does this once,
+    before it forks the others)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(1.0, 1.0), dpi=DPI)
+    _canvas_class()(fig)
+    ax = fig.subplots()
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax.legend(fontsize="x-small", loc="best")
+    ax.set_ylabel("y")
+    fig.suptitle("t", fontsize=10)
+    fig.canvas.draw()
+
+
+_CANVAS: list[type] = []
+
+
+def _canvas_class() -> type:
+    """The Agg canvas of the figures: one renderer per size and thread, shared by the
+    figures drawn there (made once)."""
+    if _CANVAS:
+        return _CANVAS[0]
+    # The Agg canvas directly, not pyplot: no global backend switch, no figure manager to
+    # close, and the same output whatever backend an interactive session has selected.
+    import threading
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg
+
+    local = threading.local()
+
+    class SharedRendererCanvas(FigureCanvasAgg):
+        """An Agg canvas drawing with the renderer of its size that the figures drawn
+        before it in this thread used: matplotlib keeps its text measurements per
+        renderer, so the tick labels, legend entries and labels that Figs. 3-19 share
+        (every x axis is 0 to 300 s) are measured once, not once per figure. The draw
+        clears the renderer first: the pixels are those of a new one."""
+
+        def get_renderer(self) -> RendererAgg:
+            w, h = self.get_width_height(physical=True)
+            key = (w, h, self.figure.dpi)
+            shared = local.__dict__.setdefault("renderers", {})
+            if key not in shared:
+                shared[key] = RendererAgg(w, h, self.figure.dpi)
+            self.renderer = shared[key]
+            return self.renderer
+
+    _CANVAS.append(SharedRendererCanvas)
+    return SharedRendererCanvas
 
 
 def add_run(num: int, axes: np.ndarray, index: int, label: str,
@@ -172,13 +234,10 @@ def add_run(num: int, axes: np.ndarray, index: int, label: str,
 
 
 def finish_figure(num: int, fig: Any, axes: np.ndarray, out_dir: Path) -> Path:
-    """Legends, grid and titles of Figure ``num``; write its PNG atomically; its path."""
-    stem, title, _series, _kind = FIGURES[num]
+    """Legends of Figure ``num``; write its PNG atomically; its path."""
+    stem = FIGURES[num][0]
     for ax in axes:
-        ax.grid(True, alpha=0.3)
         ax.legend(fontsize="x-small", loc="best", ncol=2)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"Fig. {num}. {title}", fontsize=10)
     path = out_dir / f"{stem}.png"
     tmp = path.with_name(f".{path.name}.tmp.png")
     # zlib level 1: a third less encoding time than PIL's default 6, files about 10 % larger
