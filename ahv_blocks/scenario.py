@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 import blocksim as bs
+from blocksim.run.fastpolicy import planned_runs
 from blocksim.run.outputs import OutputFolder, safe_path_component
 from blocksim.run.results import write_csv
 
@@ -175,14 +176,17 @@ def _run_into(out: OutputFolder, model: bs.CompiledModel, *, lambdas: Iterable[f
 
     writes: list[Future] = []
 
-    for lam in lambdas:
+    lambdas = list(lambdas)
+    for k, lam in enumerate(lambdas):
         label = f"Lambda={lam:g}%"
         name = safe_path_component(f"lambda_{lam:g}", "[run] lambdas")
         run_dir = stage / name
         run_params = {**(params or {}), "unc.Lambda": lam}
         cb = (lambda t, _l=label: progress(_l, t)) if progress else None
         try:
-            r = bs.simulate(model, t_end, params=run_params, progress=cb, **solver)
+            # The runs still to come count when "auto" weighs plain runs against a compile.
+            with planned_runs(len(lambdas) - k):
+                r = bs.simulate(model, t_end, params=run_params, progress=cb, **solver)
         except bs.SimulationError as err:
             lap("simulations")
             status = 1

@@ -255,6 +255,7 @@ def _describe_path(fp: dict[str, Any]) -> str:
         how = {"hit": "loaded from the cache", "miss": "compiled and cached",
                "memory": "already loaded"}.get(fp.get("cache", ""), "compiled")
         seconds = fp.get("compile_s", 0.0) + fp.get("loop_compile_s", 0.0)
-        return f"fast path ({how} in {seconds:.2g} s)"
+        policy = f"; {fp['policy']}" if fp.get("policy") else ""  # why "auto" compiled
+        return f"fast path ({how} in {seconds:.2g} s){policy}"
     return f"plain path: {fp.get('reason', 'fast path not used')}"
 

@@ -21,6 +21,7 @@ from blocksim.model.diagram import Diagram
 from blocksim.run.context import RunContext
 from blocksim.run.diagnosis import RUN_FAILURES, explain_failure
 from blocksim.run.events import Chattering, chattering_error, run_with_events
+from blocksim.run.fastpolicy import Probe, plain_probe
 from blocksim.run.paths import FastMode, choose_path
 from blocksim.run.results import SimulationResult
 from blocksim.run.settings import DEFAULT_SAMPLES, MAX_RHS, RunSettings, RunTimes
@@ -67,7 +68,10 @@ def simulate(
             solver, the time reached and the step size named.
         progress: called now and then with the current time.
         fast: ``"auto"`` runs the compiled fast path (:mod:`blocksim.backends.numba`) when numba is
-            installed and every block compiles, else the plain path; ``True`` requires it;
+            installed and every block compiles, else the plain path; when its compiled module
+            is not cached yet, a short run runs plain instead of waiting for the compile
+            (:mod:`blocksim.run.fastpolicy`: a plain probe, restarted compiled when that is
+            shorter); ``True`` requires it (and compiles);
             ``False`` runs the plain path; ``None`` (default) means :func:`default_fast`
             (``$BLOCKSIM_FAST``, else ``"auto"``). Both paths give the same numbers to
             round-off. ``result.meta["fast_path"]`` says which ran, and why not the fast one.
@@ -83,16 +87,29 @@ def simulate(
     settings = RunSettings(solver, t_start, t_end, dt, rtol, atol, max_step, log_dt,
                            tuple(breakpoints), max_rhs=max_rhs).check()
     ctx = model.context(params, inputs, x0)
+    # "auto" with the compiled module not cached: plain, unless compiling is shorter
+    # (blocksim.run.fastpolicy); a stopped probe's partial result is dropped.
+    probe = plain_probe(model, fast, settings)
+    if probe is not None and probe.verdict is None:
+        result = probe.run(model, lambda: run_context(model, ctx, settings, log, progress,
+                                                      None, probe.meta, probe))
+        if result is not None:
+            return result
+        ctx = model.context(params, inputs, x0)
     plan, fast_meta = choose_path(model, fast, solver)
+    if probe is not None:
+        fast_meta = probe.compiled(fast_meta)
     return run_context(model, ctx, settings, log, progress, plan, fast_meta)
 
 
 def run_context(model: CompiledModel, ctx: RunContext, settings: RunSettings,
                 log: Iterable[str] | None = None, progress: Progress | None = None,
-                plan: Any = None, fast_meta: dict[str, Any] | None = None) -> SimulationResult:
+                plan: Any = None, fast_meta: dict[str, Any] | None = None,
+                probe: Probe | None = None) -> SimulationResult:
     """One run of ``model`` with the values ``ctx`` and the (checked) ``settings``, on the
     compiled ``plan`` (a :class:`~blocksim.backends.numba.plan.FastPlan`) or, when it is
-    ``None``, on the plain path."""
+    ``None``, on the plain path (watched by ``probe``, which may stop it with
+    :class:`~blocksim.run.fastpolicy.ProbeStop`)."""
     P, X0 = ctx.P, np.array(ctx.x0)
     times = settings.times(model.breakpoints(P), model.plan.rates)
     keep, signals = log_layout(model, log)
@@ -102,6 +119,8 @@ def run_context(model: CompiledModel, ctx: RunContext, settings: RunSettings,
     error: SimulationError | None = None
     try:
         fns = plan.bind(P) if plan is not None else model.bind(P)
+        if probe is not None:
+            fns = probe.wrap(fns)
         hit = fns.hit if model.plan.hybrid else None
         if model.plan.n_guards:
             run_with_events(model.plan, fns, P, X0, times, settings, keep, traj, hit)
