@@ -1,8 +1,8 @@
 """What ``fast="auto"`` does when the compiled module is not cached: a short run does not wait.
 
-Compiling a diagram's numba module takes seconds to minutes (cold, on 2 cores at load 6: 10 s
-for a 5-call diagram, 100 s for the AHV loop), while a short run on the plain path takes a
-fraction of a second. So under ``"auto"``:
+Compiling a diagram's numba module takes seconds to minutes (cold, on 2 cores: 3 s of CPU for
+a 5-call diagram, 26 s for the AHV loop, 17 times that in wall time at load 10), while a short
+run on the plain path takes a fraction of a second. So under ``"auto"``:
 
 - the compiled module is cached (on disk, or already loaded in this process), numba is not
   installed, or the model cannot compile: as before (:func:`blocksim.run.paths.choose_path`:
