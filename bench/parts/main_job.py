@@ -18,7 +18,8 @@ from bench.parts.common import AHV_TOML, FAST, PLAIN, ROOT, fast_kwargs_supporte
 from blocksim.files import DiagramFile
 
 #: Run in a fresh interpreter by :func:`main_job_phases`: the ``blocksim run`` command in
-#: process, its phase times (``ahv_blocks.scenario.PHASES``) and its wall time as JSON.
+#: process, its phase times (``ahv_blocks.scenario.PHASES``) and its wall time as JSON; it
+#: ends as the command does (:func:`blocksim.startup.exit_now`: no interpreter teardown).
 PHASE_SCRIPT = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -27,8 +28,11 @@ t1 = time.perf_counter()
 rc = main(sys.argv[2:])
 t2 = time.perf_counter()
 from ahv_blocks import scenario
-json.dump({"rc": rc, "import_s": t1 - t0, "command_s": t2 - t1,
-           "phases": dict(scenario.PHASES)}, open(sys.argv[1], "w"))
+with open(sys.argv[1], "w") as fh:
+    json.dump({"rc": rc, "import_s": t1 - t0, "command_s": t2 - t1,
+               "phases": dict(scenario.PHASES)}, fh)
+from blocksim.startup import exit_now
+exit_now(rc)
 """
 
 #: Phases of the main job, in the order of the table (``startup`` is the rest: interpreter,
