@@ -319,8 +319,15 @@ def compiled_rhs() -> Any:
     return _compiled["rhs"]
 
 
-def _noop_outputs(t, X, P, W):  # noqa: ANN001 - numba function: the floor logs states only
-    return
+def _floor_evaluate(rhs: Any) -> Any:
+    """The fused rhs as the loop calls a diagram's functions: ``evaluate(t, X, dX, P, W,
+    mode)``, the right-hand side for mode 0, nothing for mode 1 (the floor logs states only)."""
+
+    def evaluate(t, X, dX, P, W, mode):  # noqa: ANN001, ANN202 - numba function
+        if mode == 0:
+            rhs(t, X, dX, P, W)
+
+    return evaluate
 
 
 def rk45_loop() -> Any:
@@ -331,13 +338,13 @@ def rk45_loop() -> Any:
         from blocksim.backends.numba.loops import bind_rk45
 
         rhs = compiled_rhs()
-        outputs = numba.njit("void(float64, float64[::1], float64[::1], float64[::1])")(
-            _noop_outputs)
+        evaluate = numba.njit("void(float64, float64[::1], float64[::1], float64[::1], "
+                              "float64[::1], int64)")(_floor_evaluate(rhs))
         t0 = time.perf_counter()
-        loop = bind_rk45(rhs, outputs, 0)  # compiled once per machine, then from the cache
+        loop = bind_rk45(evaluate, 0)  # compiled once per machine, then from the cache
         COMPILE_S["rk45"] = time.perf_counter() - t0
         _compiled["rk45"] = loop
-        _compiled["rk45_functions"] = (rhs, outputs)  # the addresses the loop calls stay valid
+        _compiled["rk45_functions"] = evaluate  # the address the loop calls stays valid
     return _compiled["rk45"]
 
 

@@ -123,6 +123,13 @@ def render(d: dict[str, Any]) -> list[str]:
         lines.append(f"{tag}: load averages {d['machine_load'][tag]} before; runs' wall_time "
                      f"{', '.join(f'{w:.2f}' for w in walls)} s (sum {sum(walls):.2f} s); "
                      f"total / sum = {d[tag]['total'] / max(sum(walls), 1e-9):.2f}")
+        plan = d[tag].get("plan") or {}
+        if "compile_s" in plan:  # the compile phase's two parts, as the fast plan reports them
+            lines.append(f"{tag} compile: module {float(plan['compile_s']):.2f} s "
+                         f"({plan.get('cache')}), RK45 loop "
+                         f"{float(plan.get('loop_compile_s', 0.0)):.2f} s "
+                         f"({plan.get('loop_cache', '-')}: 'ahead' = compiled meanwhile by a "
+                         "worker process)")
     return lines
 
 

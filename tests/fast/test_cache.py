@@ -58,7 +58,7 @@ def test_a_second_process_loads_the_compiled_module_from_disk(tmp_path):
     assert warm["x1"] == cold[0]["x1"] == pytest.approx(0.36787944117, abs=1e-10)
     module = Path(warm["file"])
     assert module.parent == tmp_path / "fast"
-    assert list((module.parent / "__pycache__").glob(f"{module.stem}.rhs-*.nbi"))
+    assert list((module.parent / "__pycache__").glob(f"{module.stem}.evaluate-*.nbi"))
     assert not list(module.parent.glob("*.tmp"))  # no temporary files left behind
 
 

@@ -46,8 +46,14 @@ def test_the_loop_is_shared_and_gives_the_plain_numbers(monkeypatch, tmp_path):
     name = loops.loop_name(False, False)
     shared, how = loops.prepare(name, loops.signature_of(name))
     assert how == "memory" and m.fast_plan().prepare_loop().func is shared
-    assert m.fast_plan().addresses[loops.F_RHS] == loops.addresses(
-        m.fast_plan().module.rhs, m.fast_plan().module.outputs)[loops.F_RHS]
+    fp = m.fast_plan()
+    assert fp.addresses[loops.F_RHS] == loops.addresses(fp.module.evaluate)[loops.F_OUTPUTS]
+    # the entry points of their own, for numba code that calls them, give the same numbers
+    x, dx1, dx2 = fast.X[3].copy(), np.empty(3), np.empty(3)
+    P, W = m.P.copy(), np.zeros(fp.n_work)
+    fp.module.rhs(0.2, x, dx1, P, W)
+    fp.module.evaluate(0.2, x, dx2, P, W, 0)
+    np.testing.assert_array_equal(dx1, dx2)
     assert loops.is_cached(name)
 
 

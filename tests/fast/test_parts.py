@@ -1,4 +1,5 @@
-"""Large diagrams: the right-hand side and outputs split into part functions, same numbers."""
+"""Large diagrams: the right-hand side and outputs (evaluate) split into part functions, same
+numbers."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ def test_a_plan_in_parts_gives_the_same_run(monkeypatch):
     monkeypatch.setattr(codegen, "CHUNK_LINES", 12)
     model = DiagramFile.read(TDNDO).build()
     plan = model.fast_plan()
-    assert "def rhs_3(" in plan.source and "def outputs_3(" in plan.source
+    assert "def evaluate_3(" in plan.source
     for kw in ({"solver": "rk4", "dt": 1e-3}, {"solver": "RK45", "rtol": 1e-6, "atol": 1e-8}):
         fast = bs.simulate(model, 5.0, log_dt=0.05, fast=True, **kw)
         assert_same(fast, bs.simulate(model, 5.0, log_dt=0.05, fast=False, **kw))
@@ -30,4 +31,4 @@ def test_a_plan_in_parts_gives_the_same_run(monkeypatch):
 
 def test_small_diagrams_keep_one_function():
     plan = DiagramFile.read(TDNDO).build().fast_plan()
-    assert "def rhs_0(" not in plan.source and "def outputs_0(" not in plan.source
+    assert "def evaluate_0(" not in plan.source

@@ -37,7 +37,8 @@ from blocksim.plan.hybrid import GUARDS
 #:    kernels inlined by LLVM (forceinline), not at numba's IR level.
 #: 5: the loops are not part of the module: compiled once per machine, they call its
 #:    functions by address (blocksim.backends.numba.loops).
-CODEGEN_VERSION = 5
+#: 6: one function, evaluate(..., mode), for the right-hand side and the outputs.
+CODEGEN_VERSION = 6
 
 #: Generated lines per function. numba types and LLVM optimises each function as a whole, at a
 #: cost that grows faster than its size (the 100-block chain's single right-hand side took
@@ -51,7 +52,8 @@ CHUNK_LINES = 400
 # is imported, with exactly these types, so no call during a run compiles anything, and the
 # shared loops (blocksim.backends.numba.loops) can call them by address.
 SIG_RHS = "void(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
-SIG_OUTPUTS = "void(float64, float64[::1], float64[::1], float64[::1])"
+#: ``evaluate(t, X, dX, P, W, mode)``: the right-hand side (mode 0) or the outputs (mode 1).
+SIG_EVALUATE = "void(float64, float64[::1], float64[::1], float64[::1], float64[::1], int64)"
 SIG_HIT = "void(float64, float64[::1], float64[::1], float64[::1], int64[::1])"
 SIG_GUARDS = "void(float64, float64[::1], float64[::1], float64[::1], float64[::1])"
 
@@ -229,13 +231,17 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
         src.append("    return")
 
     steps = plan.output_steps
-    function("rhs", SIG_RHS, "t, X, dX, P, W",
-             "dX = x'(t, X): the calls that reach a state derivative, then the derivatives.",
-             [(per_call[k], steps[k].leaf) for k in range(len(steps)) if steps[k].in_rhs]
-             + [(lines, s.leaf) for lines, s in zip(per_state, plan.derivative_steps,
-                                                    strict=True)])
-    function("outputs", SIG_OUTPUTS, "t, X, P, W", "Every output into W[:NY] (for logging).",
-             [(per_call[k], steps[k].leaf) for k in range(len(steps))])
+    # One body for both: the output calls in order (those the derivatives do not need only
+    # for outputs), then the derivatives (only for the right-hand side). Each mode runs the
+    # calls the separate functions ran, in the same order; each call site is compiled once.
+    items = [(per_call[k] if steps[k].in_rhs else _when("mode != 0", per_call[k]),
+              steps[k].leaf) for k in range(len(steps))]
+    items += [(_when("mode == 0", lines), s.leaf)
+              for lines, s in zip(per_state, plan.derivative_steps, strict=True)]
+    function("evaluate", SIG_EVALUATE, "t, X, dX, P, W, mode",
+             "mode 0: dX = x'(t, X) (the calls that reach a state derivative, then the "
+             "derivatives); mode 1: every output into W[:NY] (dX unused).", items)
+    src.extend(_ENTRY_POINTS)
     for g, grp in enumerate(plan.groups):
         function(f"grp{g}", SIG_RHS, "t, X, dX, P, W",
                  f"The derivatives of the sampled group {grp.name!r} (its outputs live).",
@@ -251,6 +257,21 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                  [(per_call[k], steps[k].leaf) for k in range(len(steps))] + guard_items)
     source = "\n".join(src) + "\n"
     return Generated(source, kernels, n_work, line_leaf)
+
+
+def _when(condition: str, lines: list[str]) -> list[str]:
+    """``lines`` (one call's statements) run only if ``condition`` holds."""
+    return [f"    if {condition}:"] + ["    " + ln for ln in lines]
+
+
+#: The right-hand side and the outputs as functions of their own, for numba code that calls
+#: them (compiled on such a first use only: the engine and the loops call ``evaluate``).
+_ENTRY_POINTS = [
+    "", "", "@njit(cache=True)", "def rhs(t, X, dX, P, W):",
+    '    """dX = x\'(t, X)."""', "    evaluate(t, X, dX, P, W, 0)",
+    "", "", "@njit(cache=True)", "def outputs(t, X, P, W):",
+    '    """Every output into W[:NY]."""', "    evaluate(t, X, X, P, W, 1)",
+]
 
 
 def _hit_items(plan: ExecutionPlan, per_call: list[list[str]], step_lines: Any,

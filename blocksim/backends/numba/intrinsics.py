@@ -42,16 +42,13 @@ def view(typingctx, arr, start, stop):
     return arr(arr, start, stop), codegen
 
 
-def _pointer_call(name: str, n_args: int, int_last: bool = False) -> Any:
-    """An intrinsic ``name(addr, a0, ..., a{n_args-1})`` calling the compiled function at
-    address ``addr`` with numba's own calling convention (what a linked call does, through a
-    pointer instead of a symbol): a float64 time, then C-contiguous 1-D arrays, float64 (the
-    last int64 when ``int_last``). Exceptions the callee raises propagate to the caller as
-    from a linked call. The callee must be compiled for exactly these types (explicit
-    signatures of the generated module; :func:`address`)."""
-    arr = types.Array(types.float64, 1, "C")
-    last = types.Array(types.int64, 1, "C") if int_last else arr
-    expected = (types.float64, *([arr] * (n_args - 2)), last)
+def _pointer_call(name: str, expected: tuple[Any, ...]) -> Any:
+    """An intrinsic ``name(addr, *args)`` calling the compiled function at address ``addr``
+    with numba's own calling convention (what a linked call does, through a pointer instead
+    of a symbol), for arguments of exactly the types ``expected`` (anything else does not
+    type). Exceptions the callee raises propagate to the caller as from a linked call. The
+    callee must be compiled for exactly these types and return nothing (the generated
+    module's explicit signatures; :func:`address`)."""
 
     def typing(addr: Any, argtys: tuple[Any, ...]) -> Any:
         if not isinstance(addr, types.Integer) or argtys != expected:
@@ -68,28 +65,31 @@ def _pointer_call(name: str, n_args: int, int_last: bool = False) -> Any:
 
         return types.none(addr, *argtys), codegen
 
-    if n_args == 4:
-        def typer(typingctx, addr, a0, a1, a2, a3):  # noqa: ANN001, ANN202 - numba's
-            return typing(addr, (a0, a1, a2, a3))
-    else:
+    if len(expected) == 5:
         def typer(typingctx, addr, a0, a1, a2, a3, a4):  # noqa: ANN001, ANN202 - numba's
             return typing(addr, (a0, a1, a2, a3, a4))
+    else:
+        def typer(typingctx, addr, a0, a1, a2, a3, a4, a5):  # noqa: ANN001, ANN202
+            return typing(addr, (a0, a1, a2, a3, a4, a5))
 
     typer.__name__ = typer.__qualname__ = name
     return intrinsic(typer)
 
 
-#: ``call_rhs(addr, t, X, dX, P, W)``: a generated module's ``rhs`` (or ``guards``) by address.
-call_rhs = _pointer_call("call_rhs", 5)
-#: ``call_outputs(addr, t, X, P, W)``: a generated module's ``outputs`` by address.
-call_outputs = _pointer_call("call_outputs", 4)
-#: ``call_hit(addr, t, X, P, W, D)``: a generated module's ``hit`` by address.
-call_hit = _pointer_call("call_hit", 5, int_last=True)
+_ARR = types.Array(types.float64, 1, "C")
+#: ``call_evaluate(addr, t, X, dX, P, W, mode)``: a generated module's ``evaluate``.
+call_evaluate = _pointer_call("call_evaluate", (types.float64, _ARR, _ARR, _ARR, _ARR,
+                                                types.int64))
+#: ``call_guards(addr, t, X, P, W, G)``: a generated module's ``guards``.
+call_guards = _pointer_call("call_guards", (types.float64, _ARR, _ARR, _ARR, _ARR))
+#: ``call_hit(addr, t, X, P, W, D)``: a generated module's ``hit`` (``D``: int64 flags).
+call_hit = _pointer_call("call_hit", (types.float64, _ARR, _ARR, _ARR,
+                                      types.Array(types.int64, 1, "C")))
 
 
 def address(dispatcher: Any) -> int:
     """The machine-code address of ``dispatcher``'s only compiled version (numba's calling
-    convention, for :data:`call_rhs` and its kin). The dispatcher must stay alive while the
+    convention, for :data:`call_evaluate` and its kin). The dispatcher must stay alive while the
     address is used (the compiled plan holds its module)."""
     sigs = dispatcher.signatures
     if len(sigs) != 1:

@@ -2,7 +2,8 @@
 
 The fixed-step RK4/Euler loop (with its sample-hit and guard variants), ``rhs_finite`` and the
 RK45 loop (:mod:`blocksim.backends.numba.rk45`) do not depend on a diagram: they call its
-``rhs``, ``outputs``, ``hit`` and ``guards``. Compiled inside each diagram's module, numba
+right-hand side and outputs (its ``evaluate``), ``hit`` and ``guards``. Compiled inside each
+diagram's module, numba
 linked and LLVM re-optimised and re-emitted the whole right-hand side (with every kernel it
 calls) once more per loop; for the AHV diagram that was a third of its cold compile, and a
 new small diagram paid about as much for its loops as for its own code.
@@ -10,8 +11,9 @@ new small diagram paid about as much for its loops as for its own code.
 Here they form one fixed module (written to the disk cache like a generated one,
 :mod:`blocksim.backends.numba.cache`, keyed by its source, so numba caches its machine code
 once per machine). A loop takes the diagram's functions as addresses (``F``, an int64 array:
-``rhs``, ``outputs``, ``hit``, ``guards``) and calls them through a pointer with numba's own
-calling convention (:func:`blocksim.backends.numba.intrinsics.call_rhs`): the same machine
+``evaluate`` for the right-hand side, for the outputs, ``hit``, ``guards``) and calls them
+through a pointer with numba's own calling convention
+(:func:`blocksim.backends.numba.intrinsics.call_evaluate`): the same machine
 code as a linked call, exceptions included, so results are bit for bit the same. ``NY`` (the
 number of outputs the loops check for finite values) is an argument too.
 
@@ -63,13 +65,13 @@ import math
 import numpy as np
 from numba import njit
 
-from blocksim.backends.numba.intrinsics import call_hit, call_outputs, call_rhs
+from blocksim.backends.numba.intrinsics import call_evaluate, call_guards, call_hit
 
 
 @njit(cache=True)
 def rhs_finite(F, NY, t, X, dX, P, W):
     """rhs, then whether X and dX are all finite (for the adaptive solvers)."""
-    call_rhs(F[0], t, X, dX, P, W)
+    call_evaluate(F[0], t, X, dX, P, W, 0)
     for m in range(X.shape[0]):
         if not (math.isfinite(X[m]) and math.isfinite(dX[m])):
             return False
@@ -99,9 +101,9 @@ def integrate(F, NY, grid, t_hi_of, log_mask, i0, i1, rk4, X, P, W, K, keep, TLO
         t = grid[i]
         h = grid[i + 1] - t
         t_hi = t_hi_of[i]
-        call_rhs(F[0], t, X, k1, P, W)
+        call_evaluate(F[0], t, X, k1, P, W, 0)
         if log_mask[i]:
-            call_outputs(F[1], t, X, P, W)
+            call_evaluate(F[1], t, X, X, P, W, 1)
             for m in range(NY):
                 if not math.isfinite(W[m]):
                     return 1
@@ -117,13 +119,13 @@ def integrate(F, NY, grid, t_hi_of, log_mask, i0, i1, rk4, X, P, W, K, keep, TLO
             th = t + hh
             for m in range(n):
                 xs[m] = k1[m] * hh + X[m]
-            call_rhs(F[0], th, xs, k2, P, W)
+            call_evaluate(F[0], th, xs, k2, P, W, 0)
             for m in range(n):
                 xs[m] = k2[m] * hh + X[m]
-            call_rhs(F[0], th, xs, k3, P, W)
+            call_evaluate(F[0], th, xs, k3, P, W, 0)
             for m in range(n):
                 xs[m] = k3[m] * h + X[m]
-            call_rhs(F[0], t_hi, xs, k4, P, W)
+            call_evaluate(F[0], t_hi, xs, k4, P, W, 0)
             h6 = h / 6.0
             for m in range(n):
                 d = ((k1[m] + k4[m]) + (k2[m] + k3[m]) * 2.0) * h6
@@ -183,12 +185,12 @@ def guard_loop(loop: str, hybrid: bool) -> str:
     if hybrid:
         anchor = "            ST[2] = 0\n"
         assert anchor in out
-        out = out.replace(anchor, anchor + "            call_rhs(F[3], t, X, P, W, G)\n"
+        out = out.replace(anchor, anchor + "            call_guards(F[3], t, X, P, W, G)\n"
                           + _SIDES.format(i="            "), 1)
     anchor = ("            if not math.isfinite(X[m]):\n"
               "                return 2\n    ST[0] = i1\n")
     assert anchor in out
-    check = ("        call_rhs(F[3], grid[i + 1], X, P, W, G)\n"
+    check = ("        call_guards(F[3], grid[i + 1], X, P, W, G)\n"
              "        for q in range(G.shape[0]):\n"
              "            s = SIDE[q]\n"
              "            if s != 0.0 and s * (G[q] - LEVEL[q]) <= 0.0 and (\n"
@@ -334,12 +336,14 @@ def prepare(attr: str, signature: str) -> tuple[Any, str]:
     return fn, "miss"
 
 
-def addresses(rhs: Any, outputs: Any, hit: Any = None, guards: Any = None) -> np.ndarray:
-    """``F``: the addresses of a module's compiled functions (0 for one it has not)."""
+def addresses(evaluate: Any, hit: Any = None, guards: Any = None) -> np.ndarray:
+    """``F``: the addresses of a module's compiled ``evaluate(t, X, dX, P, W, mode)`` (for
+    the right-hand side, mode 0, and for the outputs, mode 1), ``hit`` and ``guards`` (0 for
+    one it has not)."""
     from blocksim.backends.numba.intrinsics import address
 
-    return np.array([address(f) if f is not None else 0 for f in (rhs, outputs, hit, guards)],
-                    dtype=np.int64)
+    return np.array([address(f) if f is not None else 0
+                     for f in (evaluate, evaluate, hit, guards)], dtype=np.int64)
 
 
 def bind(fn: Any, F: np.ndarray, ny: int) -> Any:
@@ -348,12 +352,13 @@ def bind(fn: Any, F: np.ndarray, ny: int) -> Any:
     return functools.partial(fn, F, int(ny))
 
 
-def bind_rk45(rhs: Any, outputs: Any, ny: int) -> Any:
-    """The shared RK45 loop on a compiled ``rhs(t, X, dX, P, W)`` and
-    ``outputs(t, X, P, W)`` (numba dispatchers with one compiled version each), for
-    :func:`blocksim.backends.numba.rk45.integrate_rk45`."""
+def bind_rk45(evaluate: Any, ny: int) -> Any:
+    """The shared RK45 loop on a compiled ``evaluate(t, X, dX, P, W, mode)`` (a numba
+    dispatcher of signature :data:`~blocksim.backends.numba.codegen.SIG_EVALUATE`, compiled
+    once: the right-hand side into ``dX`` for mode 0, the ``ny`` outputs into ``W`` for mode
+    1), for :func:`blocksim.backends.numba.rk45.integrate_rk45`."""
     fn, _ = prepare("rk45", SIG_RK45_LOOP)
-    return bind(fn, addresses(rhs, outputs), ny)
+    return bind(fn, addresses(evaluate), ny)
 
 
 __all__ = ["F_GUARDS", "F_HIT", "F_OUTPUTS", "F_RHS", "SIG_INTEGRATE", "SIG_RHS_FINITE",

@@ -123,7 +123,7 @@ def _build(plan: ExecutionPlan, name: str, solver: str | None) -> FastPlan:
         mod, reused = cache.load_module(path, key, namespace)
     except Exception as exc:  # numba rejected something: find which block, then report it
         raise _rejected(plan, name, gen, namespace, exc) from None
-    hits = sum(sum(f.stats.cache_hits.values()) for f in (mod.rhs, mod.outputs))
+    hits = sum(mod.evaluate.stats.cache_hits.values())
     info = {"used": True, "file": str(path), "compile_s": _time.perf_counter() - t0,
             "cache": "memory" if reused else ("hit" if hits else "miss")}
     return FastPlan(plan, name, mod, gen, info)
@@ -262,9 +262,8 @@ class FastPlan:
         self.n_outputs = plan.layout.n_outputs
         self._lock = threading.Lock()
         self._ready: dict[str, Any] = {}
-        #: the addresses of the module's rhs, outputs, hit and guards (the loops call them)
-        self.addresses = loops.addresses(module.rhs, module.outputs,
-                                         getattr(module, "hit", None),
+        #: the addresses of the module's evaluate, hit and guards (the loops call them)
+        self.addresses = loops.addresses(module.evaluate, getattr(module, "hit", None),
                                          getattr(module, "guards", None))
 
     def bind(self, P: np.ndarray) -> FastRun:

@@ -99,7 +99,7 @@ def _rk45_fun(FN, t, x, out, S, I, buf, P, W):
     S[{S_TF}] = t
     I[{I_BUF}] = buf
     I[{I_NFEV}] += 1
-    call_rhs(FN[0], t if t < S[{S_B}] else S[{S_BM}], x, out, P, W)
+    call_evaluate(FN[0], t if t < S[{S_B}] else S[{S_BM}], x, out, P, W, 0)
     for m in range(x.shape[0]):
         if not (math.isfinite(x[m]) and math.isfinite(out[m])):
             return False
@@ -114,7 +114,7 @@ def _rk45_log(FN, NY, tk, x, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
         YD[m] = x[m]
     S[{S_TF}] = tk
     I[{I_BUF}] = {BUF_YD}
-    call_outputs(FN[1], tk if (tk < S[{S_B}] or final) else S[{S_BM}], YD, P, W)
+    call_evaluate(FN[1], tk if (tk < S[{S_B}] or final) else S[{S_BM}], YD, YD, P, W, 1)
     for m in range(NY):
         if not math.isfinite(W[m]):
             return False

@@ -42,8 +42,7 @@ class FastRun:
         self.P = np.array(P, dtype=np.float64)
         self.W = np.zeros(plan.n_work)
         self.Y = self.W[:plan.n_outputs]
-        self._rhs = plan.module.rhs
-        self._outputs = plan.module.outputs
+        self._evaluate = plan.module.evaluate  # mode 0: the right-hand side, 1: the outputs
         #: ``hit(t, X, due)`` for a plan with sample rates, else ``None``
         self.hit = self._hit if plan.plan.hybrid else None
         #: ``guards(t, X, G) -> G`` for a plan with guards, else ``None``
@@ -60,13 +59,13 @@ class FastRun:
     # -- the calls integrate_adaptive and analysis make -------------------------------------
     def rhs_into(self, t: float, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
         """``dx = x'(t, x)`` in place (``x``, ``dx``: contiguous float64 arrays)."""
-        self._rhs(t, x, dx, self.P, self.W)
+        self._evaluate(t, x, dx, self.P, self.W, 0)
         return dx
 
     def rhs(self, t: float, x: np.ndarray) -> np.ndarray:
         """``x'(t, x)`` as a new array (what scipy's solvers want)."""
         dx = np.empty(self.n_states)
-        self._rhs(t, np.ascontiguousarray(x, dtype=np.float64), dx, self.P, self.W)
+        self._evaluate(t, np.ascontiguousarray(x, dtype=np.float64), dx, self.P, self.W, 0)
         return dx
 
     def rhs_checked(self, t: float, x: np.ndarray) -> np.ndarray | None:
@@ -79,7 +78,8 @@ class FastRun:
 
     def outputs(self, t: float, x: np.ndarray) -> np.ndarray:
         """All outputs ``Y`` at ``(t, x)``; a view of the run's buffer (copy to keep)."""
-        self._outputs(t, np.ascontiguousarray(x, dtype=np.float64), self.P, self.W)
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        self._evaluate(t, x, x, self.P, self.W, 1)
         return self.Y
 
     # -- the compiled loops (fixed step, RK45) ---------------------------------------------------
