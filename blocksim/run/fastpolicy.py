@@ -78,8 +78,9 @@ COMPILE_PER_CALL_S = 0.09
 COMPILE_PER_KB_S = 0.64
 
 #: How many times faster the compiled run is than the plain one, for the policy's estimate of
-#: the compiled run's time. A low figure, on purpose: the AHV loop's 300 s RK45 run is about
-#: 35x faster compiled (1.3 s against about 45 s plain, load 6), small diagrams 10-30x.
+#: the compiled run's time. A low figure, on purpose: the AHV loop's 300 s RK45 run takes
+#: about 16 s of CPU plain (the probe's extrapolation, load 7) and 0.6-1.4 s compiled (the
+#: main job's wall_time per run), 11-25x.
 COMPILED_SPEEDUP = 10.0
 
 _NATIVE = {"math", "cmath", "numpy", "numba", "operator", "builtins"}
