@@ -20,18 +20,34 @@ This package has no application knowledge; applications register metric function
 :func:`register_metric` (ahv_blocks registers ``ahv.scenario``).
 """
 
-from blocksim.campaign.execute import (
-           Case,
-           CaseResult,
-           ChunkSpec,
-           Criterion,
-           MetricSpec,
-           TraceSpec,
-           run_chunk,
-)
-from blocksim.campaign.metrics import RunData, get_metric, metric_functions, register_metric
-from blocksim.campaign.spec import Campaign, Plan, load_campaign
+from __future__ import annotations
 
-__all__ = ["Campaign", "Case", "CaseResult", "ChunkSpec", "Criterion", "MetricSpec", "Plan",
-           "RunData", "TraceSpec", "get_metric", "load_campaign", "metric_functions",
-           "register_metric", "run_chunk"]
+import importlib
+from typing import Any
+
+#: The names this package exports, by the submodule that defines them. They are imported on
+#: first use: an application registering its metric functions at start-up (every ``blocksim``
+#: command loads the ``blocksim.blocks`` entry points) imports :mod:`~blocksim.campaign.metrics`
+#: only, not the campaign machinery.
+_EXPORTS = {
+    "execute": ("Case", "CaseResult", "ChunkSpec", "Criterion", "MetricSpec", "TraceSpec",
+                "run_chunk"),
+    "metrics": ("RunData", "get_metric", "metric_functions", "register_metric"),
+    "spec": ("Campaign", "Plan", "load_campaign"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
