@@ -90,7 +90,21 @@ def history_at(t, x, p, d, Ts, at_initial, y):  # noqa: ANN001, ANN201 - a kerne
     hi = lo + 3
     if hi > newest:
         hi = newest
-    for e in range(m):
+    if hi == lo + 3:  # the usual four points: the cubic's weights in closed form
+        v = s - lo
+        a0, a1, a2, a3 = v, v - 1.0, v - 2.0, v - 3.0
+        w0 = -(a1 * a2 * a3) / 6.0
+        w1 = a0 * a2 * a3 / 2.0
+        w2 = -(a0 * a1 * a3) / 2.0
+        w3 = a0 * a1 * a2 / 6.0
+        b0 = 2 + (lo % n_slots) * m
+        b1 = 2 + ((lo + 1) % n_slots) * m
+        b2 = 2 + ((lo + 2) % n_slots) * m
+        b3 = 2 + ((lo + 3) % n_slots) * m
+        for e in range(m):
+            y[e] = w0 * x[b0 + e] + w1 * x[b1 + e] + w2 * x[b2 + e] + w3 * x[b3 + e]
+        return
+    for e in range(m):  # fewer samples so far: Lagrange over those there are
         y[e] = 0.0
     for i in range(lo, hi + 1):
         w = 1.0

@@ -118,12 +118,21 @@ def check_delays(res: bs.SimulationResult, tol_sine: float, tol_loop: float) -> 
     assert np.max(np.abs(res["vc.y"] - delayed(t, dc))) < tol_sine
 
 
-@pytest.mark.parametrize("fast", [False, True], ids=["plain", "compiled"])
-def test_delays_with_rk4_on_the_sample_grid_are_exact(fine, fast):
-    res = bs.simulate(fine, T_END, log_dt=1e-2, fast=fast, **RK4)
+@pytest.mark.parametrize(("model", "fast"), [("fine", False), ("coarse", False),
+                                           ("coarse", True)],
+                         ids=["Ts=dt-plain", "default-Ts-plain", "default-Ts-compiled"])
+def test_delays_with_rk4_on_the_sample_grid_are_exact(request, model, fast):
+    """The delays are whole numbers of dt: sin(t - 0.05) to 1e-9 (to round-off with
+    Ts = dt; the default Ts = 0.01 s interpolates between its samples, 2.3e-10). The
+    compiled runs share one model (one compile)."""
+    m = request.getfixturevalue(model)
+    res = bs.simulate(m, T_END, log_dt=1e-2, fast=fast, **RK4)
     assert res.meta["fast_path"]["used"] is fast
-    # the delays are whole numbers of dt: sin(t - 0.05) to 1e-9 (here to round-off)
     check_delays(res, 1e-9, 1e-7)
+    if model == "fine":
+        t = res.t
+        exact = np.where(t >= 0.05 - 1e-12, np.sin(np.round((t - 0.05) / 1e-3) * 1e-3), 0.0)
+        assert np.max(np.abs(res["td.y"] - exact)) < 1e-15  # the input of 50 steps before
 
 
 @pytest.mark.parametrize("fast", [False, True], ids=["plain", "compiled"])
@@ -286,3 +295,53 @@ def test_delays_are_usable_from_a_diagram_file(tmp_path):
     text = str(err.value)
     assert "bad.toml" in text and "lag" in text and "at least 2 Ts" in text
     assert main(["run", str(bad), "--out", str(tmp_path / "out2")]) == 2
+
+
+def test_the_interpolation_is_lagrange_on_the_stored_samples_and_exact_at_them():
+    from scipy.interpolate import lagrange
+
+    from blocksim.library.delay import P_DL_INITIAL, history_at
+
+    b = TransportDelay(0.05, Ts=0.01)
+    n = b.n_states - 2
+    rng = np.random.default_rng(3)
+    vals = rng.standard_normal(200)
+    p, y = b.param_vector(), np.zeros(1)
+    times = np.concatenate([0.05 + 0.01 * np.arange(140), rng.uniform(0.05, 1.5, 200)])
+    for t in times:
+        newest = int(math.floor(t / 0.01 + 1e-9))  # the hits so far, the ring as a run has it
+        x = np.zeros(2 + n)
+        x[0] = newest + 1
+        for i in range(max(0, newest - n + 1), newest + 1):
+            x[2 + i % n] = vals[i]
+        history_at(t, x, p, 0.05, 0.01, P_DL_INITIAL, y)
+        s = (t - 0.05) / 0.01
+        if abs(s - round(s)) < 1e-9:
+            assert y[0] == vals[round(s)]  # a sample point: that sample, exactly
+            continue
+        lo = max(min(math.ceil(s) + 1, newest) - 3, 0)  # two samples on each side
+        idx = np.arange(lo, min(lo + 4, newest + 1))
+        want = lagrange((idx - lo).astype(float), vals[idx])(s - lo)
+        assert abs(y[0] - want) < 1e-12
+
+
+def test_the_inlined_plan_touches_only_the_states_it_reads(fine):
+    """A delay's buffer is hundreds of states with zero derivative: the inlined plain path
+    reads the few states its inlined kernels use and fills dX with zeros, instead of
+    unpacking and packing every state per call; the values are the reference backend's,
+    bit for bit."""
+    from blocksim.backends.inlined import generate_inlined
+    from blocksim.backends.python import generate_python
+
+    code = generate_inlined(fine.plan, "delays", fine.P)
+    rhs_src = code.source.split("def rhs(")[1].split("def rhs_new(")[0]
+    n = fine.n_states
+    assert n > 300 and f"x{n - 1}" not in rhs_src and "dX.fill(0.0)" in rhs_src
+    fast, ref = code.bind(fine.P.copy()), generate_python(fine.plan, "delays").bind(
+        fine.P.copy())
+    res = bs.simulate(fine, 0.4, solver="rk4", dt=1e-3, log_dt=0.1)
+    for t, X in zip(res.t, res.X, strict=True):
+        want = ref.rhs_into(t, X, np.zeros(n)).copy()
+        assert np.array_equal(fast.rhs_into(t, X, np.full(n, 7.0)), want)
+        assert np.array_equal(fast.rhs(t, X), want)
+        assert np.array_equal(fast.outputs(t, X), ref.outputs(t, X))
