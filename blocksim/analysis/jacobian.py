@@ -15,11 +15,12 @@ of ``dX'/dX`` (:func:`jacobian_pattern`), which scipy's implicit solvers can use
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
+from weakref import WeakKeyDictionary
 
 import numpy as np
 
+from blocksim.analysis.coupling import StateJacobian
 from blocksim.analysis.points import SIGNAL, Points, injection
 from blocksim.errors import DiagramError
 from blocksim.model.block import Block
@@ -240,135 +241,27 @@ def jacobian_pattern(plan: ExecutionPlan) -> np.ndarray:
     return JdX[:, :lay.n_states] != 0.0
 
 
-def state_jacobian(plan: ExecutionPlan, P: np.ndarray) -> Callable[[float, np.ndarray],
-                                                                   np.ndarray]:
+def state_jacobian(plan: ExecutionPlan, P: np.ndarray, *, sparse: bool = False
+                   ) -> StateJacobian:
     """``jac(t, x) -> dX'/dX`` for parameter vector ``P``: what scipy's Radau, BDF and LSODA
-    take as ``jac``.
+    take as ``jac`` (a CSC matrix with ``sparse``).
 
     Every block the derivatives depend on should declare its Jacobian (:func:`all_exact`).
     The first call goes through :class:`DiagramJacobian`, which checks each block's matrices
     (and differentiates the others). The later calls, which the implicit solvers make
     hundreds of times a run, write each block's matrices into the sparse coupling of the
     right-hand side's signals, ``Y = Gyy Y + Gyx X`` and ``X' = Gxy Y + Gxx X``, by index
-    arrays made once, and eliminate ``Y``: ``A = Gxx + Gxy (I - Gyy)^-1 Gyx``.
+    arrays made once, and eliminate ``Y``: ``A = Gxx + Gxy (I - Gyy)^-1 Gyx``
+    (:class:`~blocksim.analysis.coupling.StateJacobian`; a solver loop binds the run's
+    compiled outputs and elimination with its ``with_outputs``).
     """
-
-    dj = DiagramJacobian(plan)
-    P = np.array(P, dtype=float)
-    lay = plan.layout
-    n = dj.n
-    # Rows of the right-hand side's signals, in schedule order (I - Gyy is lower triangular).
-    order: list[int] = []
-    for step in plan.rhs_output_steps:
-        for pr in dj.rows[step.index]:
-            order.extend(range(pr.out.start, pr.out.stop))
-    pos = np.full(lay.n_outputs, -1, dtype=np.intp)
-    pos[order] = np.arange(len(order))
-    ny = len(order)
-    outs, ders = [], []
-    yy_r: list[np.ndarray] = []
-    yy_c: list[np.ndarray] = []
-    yx_r: list[np.ndarray] = []
-    yx_c: list[np.ndarray] = []
-    for step in plan.rhs_output_steps:
-        picks = []
-        for pr in dj.rows[step.index]:
-            rows = np.arange(pr.rows.start, pr.rows.stop)
-            ucols = np.nonzero(pr.umask)[0]
-            ucols = ucols[pos[step.u[ucols]] >= 0]  # inputs computed before, in the rhs
-            yrow = pos[np.arange(pr.out.start, pr.out.stop)]
-            xcols = np.arange(step.x.start, step.x.stop)
-            yy_r.append(np.repeat(yrow, ucols.size))
-            yy_c.append(np.tile(pos[step.u[ucols]], yrow.size))
-            yx_r.append(np.repeat(yrow, xcols.size))
-            yx_c.append(np.tile(xcols, yrow.size))
-            picks.append((rows, ucols))
-        outs.append((step, step.x, step.u, P[step.p].copy(), step.full_kernel, picks,
-                     np.concatenate([np.arange(pr.out.start, pr.out.stop)
-                                     for pr in dj.rows[step.index]]),
-                     np.concatenate([r for r, _ in picks])))
-    xy_r: list[np.ndarray] = []
-    xy_c: list[np.ndarray] = []
-    for step in plan.derivative_steps:
-        ucols = np.nonzero(pos[step.u] >= 0)[0]
-        xrows = np.arange(step.x.start, step.x.stop)
-        xy_r.append(np.repeat(xrows, ucols.size))
-        xy_c.append(np.tile(pos[step.u[ucols]], xrows.size))
-        ders.append((step, step.x, step.u, P[step.p].copy(), ucols))
-    def flat(r: list[np.ndarray], c: list[np.ndarray], ncols: int) -> np.ndarray:
-        if not r:
-            return np.zeros(0, dtype=np.intp)
-        return (np.concatenate(r) * ncols + np.concatenate(c)).astype(np.intp)
-
-    yy, yx, xy = flat(yy_r, yy_c, ny), flat(yx_r, yx_c, n), flat(xy_r, xy_c, ny)
-
-    depth = np.zeros(ny, dtype=np.intp)  # rows are in schedule order: inputs come first
-    for r, c in sorted(zip((yy // max(ny, 1)).tolist(), (yy % max(ny, 1)).tolist(),
-                           strict=True)):
-        depth[r] = max(depth[r], depth[c] + 1)
-    levels = [np.nonzero(depth == k)[0] for k in range(1, int(depth.max(initial=0)) + 1)]
-
-    def dense(idx: np.ndarray, vals: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
-        size = shape[0] * shape[1]
-        if not vals:
-            return np.zeros(shape)
-        return np.bincount(idx, np.concatenate(vals), size).reshape(shape)
-    functions: dict[int, Callable[..., dict]] = {}
-
-    def matrices_of(step: Step, keys: tuple[str, ...]) -> Callable[..., dict]:
-        if engine_matrices(step, np.zeros(step.x.stop - step.x.start),
-                           np.zeros(step.u.size)) is not None:
-            return lambda t, x, u, p: engine_matrices(step, x, u)
-        if step.leaf in dj.exact:  # declared and checked by the first call: trusted now
-            jf = step.block.jacobian
-            zero = {k: np.zeros(0) for k in keys}
-            return lambda t, x, u, p: {**zero, **jf(t, x, u, p)}
-        return lambda t, x, u, p: dj.block_matrices(step, t, x, u, p, keys)
-
-    def jac(t: float, x: np.ndarray) -> np.ndarray:
-        if not functions:
-            out = dj(t, x, P)[1][:, :n]
-            for step in plan.rhs_output_steps:
-                functions[id(step)] = matrices_of(step, OUTPUT_KEYS)
-            for step in plan.derivative_steps:
-                functions[id(step)] = matrices_of(step, STATE_KEYS)
-            return out
-        Y = np.zeros(lay.n_outputs)
-        v_yy: list[np.ndarray] = []
-        v_yx: list[np.ndarray] = []
-        for step, xs, ui, p, kernel, picks, yidx, ysrc in outs:
-            xl = x[xs].copy()
-            u = Y[ui]
-            y = np.asarray(kernel(t, xl, u, p), dtype=float).reshape(-1)
-            J = functions[id(step)](t, xl, u.copy(), p)
-            dyu, dyx = np.asarray(J["dy_du"]), np.asarray(J["dy_dx"])
-            for rows, ucols in picks:
-                if ucols.size:
-                    v_yy.append(dyu[np.ix_(rows, ucols)].ravel())
-                if xl.size:
-                    v_yx.append(dyx[rows].ravel())
-            Y[yidx] = y[ysrc]
-        v_xy: list[np.ndarray] = []
-        Gxx = np.zeros((n, n))
-        for step, xs, ui, p, ucols in ders:
-            J = functions[id(step)](t, x[xs].copy(), Y[ui], p)
-            if ucols.size:
-                v_xy.append(np.asarray(J["dx_du"])[:, ucols].ravel())
-            if np.size(J["dx_dx"]):
-                Gxx[xs, xs] = J["dx_dx"]
-        if ny == 0:
-            return Gxx
-        G = dense(yy, v_yy, (ny, ny))
-        Z = dense(yx, v_yx, (ny, n))
-        for rows in levels:  # forward substitution, one level of the signal graph at a time
-            Z[rows] += G[rows] @ Z
-        return Gxx + dense(xy, v_xy, (n, ny)) @ Z
-
-    return jac
+    return StateJacobian(plan, P, DiagramJacobian(plan), engine_matrices, OUTPUT_KEYS,
+                         STATE_KEYS, sparse=sparse)
 
 
 #: scipy's solvers that use a Jacobian.
 IMPLICIT = ("Radau", "BDF", "LSODA")
+_SOLVER_INFO: WeakKeyDictionary[ExecutionPlan, tuple[np.ndarray, bool]] = WeakKeyDictionary()
 
 
 def solver_jacobian(plan: ExecutionPlan, P: np.ndarray, method: str) -> dict[str, object]:
@@ -379,15 +272,13 @@ def solver_jacobian(plan: ExecutionPlan, P: np.ndarray, method: str) -> dict[str
     nothing."""
     if method not in IMPLICIT or plan.layout.n_states == 0:
         return {}
-    pattern = jacobian_pattern(plan)
+    known = _SOLVER_INFO.get(plan)
+    if known is None:  # the plan's alone: found once per plan
+        known = _SOLVER_INFO[plan] = (jacobian_pattern(plan), all_exact(plan))
+    pattern, exact = known
     sparse = method != "LSODA" and pattern.mean() <= 0.5 and pattern.shape[0] >= 8
-    if all_exact(plan):
-        jac = state_jacobian(plan, P)
-        if not sparse:
-            return {"jac": jac}
-        from scipy.sparse import csc_matrix
-
-        return {"jac": lambda t, x: csc_matrix(jac(t, x))}
+    if exact:
+        return {"jac": state_jacobian(plan, P, sparse=sparse)}
     return {"jac_sparsity": pattern} if sparse else {}
 
 

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from blocksim.backends.interpreter import raises_for_non_finite
+from blocksim.run.direct import bound_jacobian, compiled_rhs, direct_rhs
 from blocksim.run.hits import nearest_rows
 
 if TYPE_CHECKING:
@@ -258,15 +259,26 @@ def first_bad_stage(rhs_into: Callable, method: str, t: float, h: float, t_hi: f
     return t + h, None
 
 
-def checked_rhs(rhs: Callable, b: float, last: list,
-                rhs_checks_finite: bool = False) -> Callable[[float, np.ndarray], np.ndarray]:
+def checked_rhs(rhs: Callable, b: float, last: list, rhs_checks_finite: bool = False,
+                direct: bool = True) -> Callable[[float, np.ndarray], np.ndarray]:
     """``rhs(t, x)`` for scipy's solvers inside a piece ending at ``b`` (time clamped just
     below ``b``), raising :class:`NonFinite` for a NaN/Inf state or derivative and
     :class:`KernelFault` for a raising block function. ``last``: ``[t, x]`` of the last
     accepted step (updated by the caller), the good point a failure reports. With
-    ``rhs_checks_finite``, ``rhs`` itself returns ``None`` for a non-finite value."""
+    ``rhs_checks_finite``, ``rhs`` itself returns ``None`` for a non-finite value.
+
+    When ``rhs`` is a compiled run's ``rhs_checked`` (and ``direct``), the function calls
+    its compiled kernel itself (:func:`blocksim.run.direct.compiled_rhs`): one Python call
+    per evaluation instead of three, the same numbers."""
     b_minus = math.nextafter(b, -math.inf)
     isfinite = np.isfinite
+    parts = compiled_rhs(rhs) if rhs_checks_finite and direct else None
+    if parts is not None:
+        def fault(t: float, x: np.ndarray, exc: Exception | None) -> None:
+            if exc is None or raises_for_non_finite(exc):
+                raise NonFinite(t, last[1].copy(), last[0], x.copy()) from exc
+            raise KernelFault(t, x.copy(), exc) from exc
+        return direct_rhs(parts, b, fault, checked_rhs(rhs, b, last, True, direct=False))
 
     def fun(t: float, x: np.ndarray) -> np.ndarray:
         try:
@@ -377,6 +389,8 @@ def integrate_adaptive(
     import scipy.integrate  # here, not at import: loading a diagram need not load scipy
 
     solver_class = getattr(scipy.integrate, method)
+    jac = bound_jacobian(jac, outputs, rhs_checks_finite)
+    floor, max_rhs = settings.step_floor(), settings.max_rhs
     last_report = _time.perf_counter()
     for j, (a, b) in enumerate(pieces):
         final = j == len(pieces) - 1
@@ -394,7 +408,8 @@ def integrate_adaptive(
         while k < len(te) and te[k] <= a:
             log(float(te[k]), X)
             k += 1
-        opts = {"rtol": rtol, "atol": atol, **part.jac(jac or {}, X)}
+        next_log = float(te[k]) if k < len(te) else math.inf
+        opts = {"rtol": rtol, "atol": atol, **part.jac(jac, X)}
         solver = solver_class(fun, a, part.part(X), b, max_step=max_step, **opts)
         nfev_done = 0
         t_resume = -math.inf  # where a narrowed-down restart gets its normal step size back
@@ -419,18 +434,22 @@ def integrate_adaptive(
                 t_new = float(solver.t)
                 y_new = part.full(solver.y, X)
                 last[0], last[1] = t_new, y_new.copy()
-                k_end = int(np.searchsorted(te, t_new, side="right"))
-                if k_end > k:
+                if t_new >= next_log:
+                    k_end = int(np.searchsorted(te, t_new, side="right"))
                     dense = solver.dense_output()
                     for tk in te[k:k_end]:
                         tk = float(tk)
                         log(tk, y_new if tk == t_new else part.full(np.asarray(dense(tk)), X))
                     k = k_end
-                stop = budget_failure(method, settings, traj.n_rhs + nfev_done + int(solver.nfev),
-                                      t_new, float(solver.step_size or 0.0),
-                                      solver.status == "running", y_new)
-                if stop is not None:
-                    raise stop
+                    next_log = float(te[k]) if k < len(te) else math.inf
+                # budget_failure's two tests, made here without a call per step
+                spent = traj.n_rhs + nfev_done + int(solver.nfev)
+                h = float(solver.step_size or 0.0)
+                if spent > max_rhs or (0.0 < h < floor and solver.status == "running"):
+                    stop = budget_failure(method, settings, spent, t_new, h,
+                                          solver.status == "running", y_new)
+                    if stop is not None:
+                        raise stop
                 if t_new > t_resume > -math.inf and solver.status == "running":
                     # Past the trouble without meeting it again: normal step sizes again.
                     nfev_done += int(solver.nfev)
