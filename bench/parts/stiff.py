@@ -6,8 +6,9 @@ Jacobian, and against blocksim without a Jacobian (scipy's differences).
 The diagram is two integrators and one stateless block ``a = mu (1 - x1^2) x2 - x1`` that
 declares its Jacobian: ``x1' = x2``, ``x2' = a``.
 
-    python -m bench.parts.stiff            # one run each, prints the table, writes
-                                           # bench/_out/stiff.json
+    python -m bench.parts.stiff [T_END [ROUNDS]]   # ROUNDS (default 5) interleaved runs
+                                                   # of each entry; prints, writes
+                                                   # bench/_out/stiff.json
 """
 
 from __future__ import annotations
@@ -108,10 +109,38 @@ def _blocksim(model: bs.CompiledModel, t_end: float, with_jac: bool
         sim.solver_jacobian = saved
 
 
-def part_stiff(t_end: float = T_END, rounds: int = 3) -> dict[str, Any]:
+def _blocksim_counts(model: bs.CompiledModel, t_end: float) -> dict[str, int]:
+    """One more (untimed) run with the Jacobian calls counted: the evaluations and Jacobians
+    the solver asked for, to compare with ``solve_ivp``'s ``nfev`` and ``njev`` (equal when
+    the diagram's Jacobian is the analytic one)."""
+    import blocksim.run.solvers as solvers
+
+    calls = [0]
+    saved = solvers.bound_jacobian
+
+    def counted(jac, outputs, compiled):
+        opts = saved(jac, outputs, compiled)
+        fn = opts["jac"]
+
+        def jac_counted(t, x):
+            calls[0] += 1
+            return fn(t, x)
+        return {**opts, "jac": jac_counted}
+
+    solvers.bound_jacobian = counted
+    try:
+        r = bs.simulate(model, t_end, solver="Radau", rtol=RTOL, atol=ATOL, fast=True,
+                        log_dt=t_end / 100)
+    finally:
+        solvers.bound_jacobian = saved
+    return {"n_rhs": int(r.meta["n_rhs"]), "n_jac": calls[0], "n_steps": int(r.meta["n_steps"])}
+
+
+def part_stiff(t_end: float = T_END, rounds: int = 5) -> dict[str, Any]:
     """``rounds`` interleaved runs of each entry (after compiling and warming up): the
-    median wall and CPU times (the machine is shared: the process's CPU time varies less),
-    the ratios per round and the agreement of the end states."""
+    median wall and CPU times, the best CPU time (the machine is shared: the least-disturbed
+    run of each entry is the fairest comparison), the ratios per round, the agreement of the
+    end states and the numbers of evaluations and Jacobians."""
     out: dict[str, Any] = {"mu": MU, "t_end": t_end, "rtol": RTOL, "atol": ATOL,
                            "rounds": rounds, "load_before": machine_load()}
     rhs, jac = fused()
@@ -154,6 +183,12 @@ def part_stiff(t_end: float = T_END, rounds: int = 3) -> dict[str, Any]:
                                                         strict=True)]
     out["cpu_ratio_compiled_jac_over_solve_ivp"] = (out["blocksim_compiled_jac"]["cpu_s"]
                                                     / out["solve_ivp_fused_jac"]["cpu_s"])
+    for key in names:
+        out[key]["cpu_best_s"] = min(cpus[key])
+    out["cpu_best_ratio_compiled_jac_over_solve_ivp"] = (min(cpus["blocksim_compiled_jac"])
+                                                         / min(cpus["solve_ivp_fused_jac"]))
+    out["blocksim_compiled_jac"].update(_blocksim_counts(model, t_end))
+    out["solve_ivp_fused_jac"]["n_steps"] = int(ref.t.size - 1)
     out["load_after"] = machine_load()
     return out
 
@@ -163,18 +198,24 @@ def render(d: dict[str, Any]) -> list[str]:
     rows = [f"Van der Pol, mu = {d['mu']:g}, 0..{d['t_end']:g} s, Radau at rtol = "
             f"{d['rtol']:g}, atol = {d['atol']:g}; median of {d['rounds']} interleaved rounds "
             "(each entry once per round).", "",
-            "| entry | wall (median) | runs | RHS evaluations | end state vs solve_ivp |",
-            "|---|---|---|---|---|"]
+            "| entry | wall (median) | runs | CPU (best) | RHS evaluations | Jacobians | "
+            "end state vs solve_ivp |",
+            "|---|---|---|---|---|---|---|"]
     ref = d["solve_ivp_fused_jac"]
+
+    def best(e: dict[str, Any]) -> str:
+        return f"{e['cpu_best_s']:.2f} s" if "cpu_best_s" in e else "-"
     rows.append(f"| solve_ivp, fused numba RHS + analytic Jacobian | {ref['wall_s']:.2f} s | "
-                + ", ".join(f"{v:.2f}" for v in ref["runs"]) + f" | {ref['nfev']} | - |")
+                + ", ".join(f"{v:.2f}" for v in ref["runs"])
+                + f" | {best(ref)} | {ref['nfev']} | {ref['njev']} | - |")
     for key, label in (("blocksim_compiled_jac", "blocksim compiled, diagram Jacobian"),
                        ("blocksim_compiled_no_jac", "blocksim compiled, no Jacobian "
                                                     "(scipy differences)")):
         e = d[key]
         rows.append(f"| {label} | {e['wall_s']:.2f} s | "
                     + ", ".join(f"{v:.2f}" for v in e["runs"])
-                    + f" | {e['n_rhs']} | {e['end_error']:.2g} |")
+                    + f" | {best(e)} | {e['n_rhs']} | {e.get('n_jac', '-')} | "
+                    f"{e['end_error']:.2g} |")
     rows += ["", "Ratio blocksim (diagram Jacobian) / solve_ivp: "
              f"{d['ratio_compiled_jac_over_solve_ivp']:.3f} (median wall), per round "
              + ", ".join(f"{v:.3f}" for v in d["ratio_per_round"]) + "."]
@@ -182,12 +223,17 @@ def render(d: dict[str, Any]) -> list[str]:
         rows[-1] += (f" Process CPU time: {d['cpu_ratio_compiled_jac_over_solve_ivp']:.3f} "
                      "(median), per round "
                      + ", ".join(f"{v:.3f}" for v in d["cpu_ratio_per_round"]) + ".")
+    if "cpu_best_ratio_compiled_jac_over_solve_ivp" in d:
+        rows[-1] += (" Best CPU time of each: "
+                     f"{d['cpu_best_ratio_compiled_jac_over_solve_ivp']:.3f}. Load "
+                     f"{d.get('load_before')} before, {d.get('load_after')} after.")
     return rows
 
 
 def main() -> int:
     """Run the part, print it, write ``bench/_out/stiff.json``."""
-    res = part_stiff(float(sys.argv[1]) if len(sys.argv) > 1 else T_END)
+    res = part_stiff(float(sys.argv[1]) if len(sys.argv) > 1 else T_END,
+                     int(sys.argv[2]) if len(sys.argv) > 2 else 5)
     path = BENCH / "_out" / "stiff.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=2) + "\n")
