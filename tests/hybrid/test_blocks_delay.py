@@ -345,3 +345,19 @@ def test_the_inlined_plan_touches_only_the_states_it_reads(fine):
         assert np.array_equal(fast.rhs_into(t, X, np.full(n, 7.0)), want)
         assert np.array_equal(fast.rhs(t, X), want)
         assert np.array_equal(fast.outputs(t, X), ref.outputs(t, X))
+
+
+def test_one_file_parameter_sets_the_step_and_the_delays_period(tmp_path):
+    """``Ts = "${dt}"`` in the block and ``dt = "${dt}"`` in ``[solver]``: the hits fall on
+    the grid, and ``--set dt=...`` changes both."""
+    from blocksim.cli.main import main
+    from blocksim.files import load_diagram
+
+    path = tmp_path / "ts_dt.toml"
+    path.write_text(LOOP_TOML.replace("Ts = 0.01", "dt = 0.005").replace(
+        'Ts = "${Ts}"', 'Ts = "${dt}"').replace("dt = 0.01", 'dt = "${dt}"'))
+    for dt in (0.005, 0.002):
+        d = load_diagram(path, overrides={"dt": dt})
+        assert d.meta["solver"].dt == dt
+        assert d.build().plan.rates[0].period == dt
+    assert main(["run", str(path), "--set", "dt=0.002", "--out", str(tmp_path / "o")]) == 0
