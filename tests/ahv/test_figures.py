@@ -90,3 +90,32 @@ def test_figure_pool_reports_a_worker_error(runs, tmp_path):
         pool.add(label, bad)
         with pytest.raises(FigureError, match=r"figure worker \[7\]: IndexError"):
             pool.finish(tmp_path)
+
+
+def test_a_forked_worker_reports_its_error_and_every_worker_ends(runs, tmp_path):
+    import os
+
+    from ahv_blocks.figure_pool import FigureError, FigurePool
+
+    label, cols = next(iter(runs.items()))
+    bad = {**cols, "beta_c": cols["beta_c"][:10]}  # Fig. 7's column: decimate fails
+    # Figs. 3 and 7: two shares, the second (Fig. 7) drawn by the fork of the first worker.
+    with FigurePool([3, 7], workers=2) as pool:
+        assert [w.share for w in pool._workers] == [[3], [7]]
+        first = pool._workers[0].proc
+        pool.add(label, bad)
+        with pytest.raises(FigureError, match=r"figure worker \[7\]: IndexError"):
+            pool.finish(tmp_path)
+    assert first.poll() is not None  # the first worker ended, after reaping its fork
+    assert not os.path.exists(tmp_path / "fig07_throttle.png")
+
+
+def test_the_pool_stops_without_finish(runs):
+    from ahv_blocks.figure_pool import FigurePool
+
+    pool = FigurePool([5, 6], workers=2)
+    first = pool._workers[0].proc
+    label, cols = next(iter(runs.items()))
+    pool.add(label, cols)
+    pool.close()  # every run failed, say: no figures asked for
+    assert first.returncode == 0
