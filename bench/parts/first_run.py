@@ -58,11 +58,13 @@ summary = scenario.run_scenario(model, sys.argv[3], lambdas=list(opts["lambdas"]
 t5 = time.perf_counter()
 ph = dict(scenario.PHASES)
 walls = [r.get("wall_time", 0.0) for r in summary["runs"].values()]
-json.dump({"status": summary["status"], "import": t1 - t0, "load": t2 - t1, "build": t3 - t2,
-           "compile": t4 - t3, "simulate": ph["simulations"],
-           "write": (t5 - t4) - ph["simulations"], "in_process": t5 - t0,
-           "runs_wall_time": walls, "plan": model.fast_plan().info},
-          open(sys.argv[1], "w"), default=str)
+with open(sys.argv[1], "w") as fh:
+    json.dump({"status": summary["status"], "import": t1 - t0, "load": t2 - t1,
+               "build": t3 - t2, "compile": t4 - t3, "simulate": ph["simulations"],
+               "write": (t5 - t4) - ph["simulations"], "in_process": t5 - t0,
+               "runs_wall_time": walls, "plan": model.fast_plan().info}, fh, default=str)
+from blocksim.startup import exit_now
+exit_now(0)  # as the blocksim command ends: no interpreter teardown
 """
 
 #: The issue's targets: the first run with an empty cache, the warm run, and the warm run
