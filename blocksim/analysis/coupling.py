@@ -11,7 +11,8 @@ theirs. Every later call (scipy's Radau, BDF and LSODA make hundreds a run):
    right-hand side's output kernels in schedule order;
 2. calls each block's ``jacobian()`` once per leaf (one call serves its output and
    derivative steps) and copies the entries the wiring uses into one value vector, by index
-   arrays made once;
+   arrays made once per plan; a block that declares ``constant_jacobian = True`` (the
+   Integrator: the same matrices at every point) only at the first call;
 3. eliminates the signals, ``A = Gxx + Gxy (I - Gyy)^-1 Gyx``: in one compiled call
    (:func:`blocksim.backends.numba.jacobian.eliminate`) on a compiled run, else with numpy,
    one level of the signal graph at a time.
@@ -63,6 +64,16 @@ class _Call:
     takes: list[_Take]
     steps: list[tuple[Step, tuple[str, ...]]]  # for a block differentiated numerically
     exact: bool
+    constant: bool  # the block declares its matrices the same at every (t, x, u)
+
+
+def constant_jacobian(block: Any) -> bool:
+    """Whether ``block`` declares ``constant_jacobian = True`` on the class that defines its
+    ``jacobian()`` (a subclass that redefines ``jacobian()`` must declare it again)."""
+    for cls in type(block).__mro__:
+        if "jacobian" in vars(cls):
+            return bool(vars(cls).get("constant_jacobian", False))
+    return False
 
 
 class StateJacobian:
@@ -91,6 +102,8 @@ class StateJacobian:
             _STRUCTURES[plan] = shared
         self.__dict__.update(shared)
         self.calls = [replace(c, p=self.P[c.pslice].copy(), exact=True) for c in shared["calls"]]
+        self.live = self.calls  # the calls each evaluation makes (after the first)
+        self.V = self.V0.copy()
         self.Z = np.zeros((self.ny, self.n))
 
     # -- structure, once ------------------------------------------------------------------
@@ -126,7 +139,8 @@ class StateJacobian:
                 calls[key] = len(self.calls)
                 blk = step.block
                 self.calls.append(_Call(step.leaf, step.x, lay.gather[step.leaf], step.p,
-                                        np.zeros(0), blk.jacobian, [], [], True))
+                                        np.zeros(0), blk.jacobian, [], [], True,
+                                        constant_jacobian(blk)))
             self.calls[calls[key]].steps.append((step, keys))
             return calls[key]
 
@@ -207,7 +221,7 @@ class StateJacobian:
         new.__dict__.update(self.__dict__)
         new.outputs = outputs
         new.Z = np.zeros_like(self.Z)
-        new.V = self.V0.copy()
+        new.V = self.V.copy()
         new.compiled = _compiled_eliminate() if compiled else None
         return new
 
@@ -218,6 +232,10 @@ class StateJacobian:
             A = self.dj(t, x, self.P)[1][:, :self.n]
             for call in self.calls:
                 call.exact = call.leaf in self.dj.exact
+            # Declared constant (and checked just now): their entries written once, here.
+            fixed = [c for c in self.calls if c.exact and c.constant]
+            self.write(fixed, t, x, self.signals(t, x))
+            self.live = [c for c in self.calls if not (c.exact and c.constant)]
             self.checked = True
         else:
             A = self.evaluate(t, x)
@@ -243,10 +261,16 @@ class StateJacobian:
     def evaluate(self, t: float, x: np.ndarray) -> np.ndarray:
         """``dX'/dX`` at ``(t, x)`` by the blocks' matrices (trusted: checked by the first
         call) and one elimination."""
-        Y = self.signals(t, x)
-        # The engine's entries are constant and every other entry is written below.
-        V = self.V if self.outputs is not None else self.V0.copy()
-        for call in self.calls:
+        # The engine's and the constant blocks' entries stay; every other one is rewritten.
+        self.write(self.live, t, x, self.signals(t, x))
+        if self.compiled is not None:
+            return self.compiled(self.V, self.R, self.C, self.B, self.n, self.ny, self.Z)
+        return self._eliminate_numpy(self.V)
+
+    def write(self, calls: list[_Call], t: float, x: np.ndarray, Y: np.ndarray) -> None:
+        """The entries of ``calls`` at ``(t, x)`` (signals ``Y``) into the value vector."""
+        V = self.V
+        for call in calls:
             xl, u = x[call.xs].copy(), Y[call.u]
             if call.exact:
                 J = call.fn(t, xl, u, call.p)
@@ -257,9 +281,6 @@ class StateJacobian:
             for tk in call.takes:
                 M = J[tk.key]
                 V[tk.dst] = M.take(tk.src) if type(M) is np.ndarray else np.take(M, tk.src)
-        if self.compiled is not None:
-            return self.compiled(V, self.R, self.C, self.B, self.n, self.ny, self.Z)
-        return self._eliminate_numpy(V)
 
     def _eliminate_numpy(self, V: np.ndarray) -> np.ndarray:
         n, ny, B, R, C = self.n, self.ny, self.B, self.R, self.C
@@ -294,4 +315,4 @@ def _compiled_eliminate() -> Any:
         return None
 
 
-__all__ = ["StateJacobian"]
+__all__ = ["StateJacobian", "constant_jacobian"]

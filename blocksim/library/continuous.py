@@ -44,6 +44,9 @@ class Integrator(Block):
     """
 
     scalar_kernel = True
+    #: jacobian() is the same at every (t, x, u): the implicit solvers' Jacobian takes it
+    #: once (blocksim.analysis.coupling; honoured on the class that defines jacobian())
+    constant_jacobian = True
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Integrator:
         # Limits and resets are keyword-only: they pick the event-based form.

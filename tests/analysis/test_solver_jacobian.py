@@ -144,3 +144,34 @@ def test_radau_makes_the_evaluations_of_solve_ivp_with_the_analytic_jacobian():
     assert r.meta["n_rhs"] == ref.nfev
     assert r.meta["n_steps"] == ref.t.size - 1
     np.testing.assert_array_equal(r.X[-1], ref.y[:, -1])
+
+
+def test_a_constant_jacobian_is_taken_once_and_only_where_declared(monkeypatch):
+    from blocksim.analysis.coupling import constant_jacobian
+
+    assert constant_jacobian(Integrator())
+    assert not constant_jacobian(Integrator(lower=0.0))  # redefines jacobian(), no declaration
+
+    class Own(Integrator):
+        def jacobian(self, t, x, u, p):
+            return super().jacobian(t, x, u, p)
+
+    assert not constant_jacobian(Own()) and not constant_jacobian(Expression("x", inputs={"x": 1}))
+    calls = []
+    original = Integrator.jacobian
+
+    def counted(self, t, x, u, p):
+        calls.append(t)
+        return original(self, t, x, u, p)
+
+    monkeypatch.setattr(Integrator, "jacobian", counted)
+    monkeypatch.setattr(Integrator, "constant_jacobian", True, raising=False)
+    model = vdp_diagram(5.0).build()
+    jac = state_jacobian(model.plan, model.P)
+    x = np.array([0.4, -1.2])
+    first = jac(0.0, x)
+    n_first = len(calls)
+    assert n_first >= 2
+    for k in range(3):
+        np.testing.assert_allclose(jac(0.1 * k, x), first, rtol=0, atol=0)
+    assert len(calls) == n_first
