@@ -21,7 +21,13 @@ from typing import Any
 
 from blocksim.errors import DiagramError, suggest
 from blocksim.files.errors import DiagramFileError, relocate
-from blocksim.files.limits import MAX_FILE_BYTES, MAX_NESTING, nesting_line, too_deep
+from blocksim.files.limits import (
+    MAX_FILE_BYTES,
+    MAX_NESTING,
+    integer_beyond_64_bits,
+    nesting_line,
+    too_deep,
+)
 
 #: A name a file may use for a block, a parameter, a subsystem definition.
 IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -259,7 +265,29 @@ def parse_toml_text(text: str, source: str, *, quiet: bool = False) -> dict[str,
         where = "" if quiet else table_name(path[:4]) + (" ..." if len(path) > 4 else "") + ": "
         raise DiagramFileError(f"{source}: {where}tables or arrays nested deeper than the "
                                f"limit of {MAX_NESTING} levels", file=source)
+    huge = integer_beyond_64_bits(doc)
+    if huge is not None:
+        path, v = huge
+        line = _line_of_integer(text, v)
+        at = f"line {line}: " if line else ""
+        where = "" if quiet else table_name(path[:4]) + (" ..." if len(path) > 4 else "") + ": "
+        raise DiagramFileError(f"{source}: {at}{where}{_huge_integer(v)}", file=source,
+                               line=line)
     return doc
+
+
+def _huge_integer(v: int) -> str:
+    return (f"an integer of {len(str(abs(v)))} digits: TOML integers are 64-bit "
+            f"(-2^63 .. 2^63-1); write a float (1e100) for a larger number")
+
+
+def _line_of_integer(text: str, v: int) -> int | None:
+    """The line of the first literal whose digits (underscores dropped) are those of ``v``."""
+    digits = str(abs(v))
+    for m in re.finditer(r"[0-9][0-9_]*", text):
+        if m.group(0).replace("_", "") == digits:
+            return text.count("\n", 0, m.start()) + 1
+    return None
 
 
 def parse_value(text: str) -> Any:
@@ -279,6 +307,9 @@ def parse_value(text: str) -> Any:
                            "quoted string or a [list])") from None
     if set(doc) != {"x"}:
         raise DiagramError(f"value {_brief(text)} is not a single TOML value")
+    huge = integer_beyond_64_bits(doc)
+    if huge is not None:
+        raise DiagramError(f"value {_brief(text)}: {_huge_integer(huge[1])}")
     return doc["x"]
 
 

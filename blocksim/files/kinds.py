@@ -8,7 +8,6 @@ from a factory's signature, so a block type's schema needs no declaration of its
 from __future__ import annotations
 
 import inspect
-import sys
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -29,8 +28,7 @@ def describe_value(v: Any) -> str:
         short = v if len(v) <= 40 else v[:37] + "..."
         return f"the string {short!r}"
     if isinstance(v, int):
-        digits = len(str(abs(v))) if abs(v) >= 10**20 else 0
-        return f"an integer of {digits} digits" if digits else f"the integer {v}"
+        return f"the integer {v}"
     if isinstance(v, float):
         return f"the number {v!r}"
     if isinstance(v, list):
@@ -56,10 +54,7 @@ class Kind:
 def _plain_check(v: Any) -> None:
     # Only what TOML itself produces may reach a factory; dates and times are refused because
     # no block parameter means a date.
-    if isinstance(v, (bool, float, str)):
-        return
-    if isinstance(v, int):
-        _float_range(v, "a number")
+    if isinstance(v, (bool, int, float, str)):
         return
     if isinstance(v, list):
         for x in v:
@@ -81,7 +76,6 @@ class NumberKind(Kind):
     def convert(self, v: Any) -> Any:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise Mismatch(self.text)
-        _float_range(v, self.text)
         return float(v)
 
 
@@ -93,7 +87,6 @@ class LooseNumberKind(Kind):
     def convert(self, v: Any) -> Any:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise Mismatch(self.text)
-        _float_range(v, self.text)
         return v
 
 
@@ -188,14 +181,6 @@ def _numbers_only(v: Any, text: str) -> None:
             _numbers_only(x, text)
     elif isinstance(v, bool) or not isinstance(v, (int, float)):
         raise Mismatch(f"{text}; found {describe_value(v)}")
-    else:
-        _float_range(v, text)
-
-
-def _float_range(v: int | float, text: str) -> None:
-    """Refuse an integer that no float can hold (TOML integers are unbounded in Python)."""
-    if isinstance(v, int) and abs(v) > sys.float_info.max:
-        raise Mismatch(f"{text} within the float range (|x| <= {sys.float_info.max:.4g})")
 
 
 class TableKind(Kind):

@@ -93,6 +93,27 @@ def too_deep(doc: Any, limit: int = MAX_NESTING) -> tuple[str, ...] | None:
     return None
 
 
+#: TOML's integers are 64-bit: "if an integer cannot be represented losslessly, an error must be
+#: thrown" (TOML 1.0.0, Integer). Python's tomllib reads any length, so this is checked after.
+INT64_MIN, INT64_MAX = -(2 ** 63), 2 ** 63 - 1
+
+
+def integer_beyond_64_bits(doc: Any) -> tuple[tuple[str, ...], int] | None:
+    """The key path (table names) to the first integer of ``doc`` outside TOML's 64-bit
+    range, and that integer; ``None`` if there is none. Iterative, like :func:`too_deep`."""
+    stack: list[tuple[Any, tuple[str, ...]]] = [(doc, ())]
+    while stack:
+        v, path = stack.pop()
+        if isinstance(v, dict):
+            stack.extend((x, (*path, str(k)) if len(path) < 8 else path)
+                         for k, x in reversed(v.items()))
+        elif isinstance(v, list):
+            stack.extend((x, path) for x in reversed(v))
+        elif isinstance(v, int) and not isinstance(v, bool) and not INT64_MIN <= v <= INT64_MAX:
+            return path, v
+    return None
+
+
 def measure(v: Any, cap: int = MAX_EXPANDED_SIZE) -> tuple[int, int]:
     """``(size, depth)`` of ``v``: characters and elements (strings count their length,
     containers one plus their elements) and nesting depth; counting stops soon after

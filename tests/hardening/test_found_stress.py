@@ -23,8 +23,7 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
 
 
 def test_a_huge_integer_layout_position_is_refused_at_its_line(tmp_path, capsys):
-    text = ('[blocks.g]\ntype = "Gain"\nk = 2.0\n\n[layout]\ng = [0, ' + "1" + "0" * 400
-            + "]\n")
+    text = '[blocks.g]\ntype = "Gain"\nk = 2.0\n\n[layout]\ng = [0, 1e400]\n'
     f = write(tmp_path, "big.toml", text)
     assert main(["check", str(f)]) == 2
     err = capsys.readouterr().err
@@ -53,7 +52,7 @@ diagram = "servo.toml"
 
 @pytest.mark.parametrize(("hi", "n", "words"), [
     ("12.0", "1000000000", "linspace has n = 1000000000 points, more than the 10000000 cases"),
-    ("1" + "0" * 400, "3", "must be [lo, hi, n] (finite numbers"),
+    ("1e400", "3", "must be [lo, hi, n] (finite numbers"),
 ])
 def test_a_linspace_too_large_is_refused_before_it_is_made(tmp_path, monkeypatch, capsys, hi,
                                                            n, words):
@@ -102,7 +101,7 @@ err = {{ signal = "err.y", window = {w} }}
 
 @pytest.mark.parametrize(("w", "words"), [
     ("5e-324", "a window of 5e-324 s over 2 s gives more than 1e+06 windows (MAX_SAMPLES)"),
-    ("1" + "0" * 400, "window must be a positive width in s"),
+    ("1e400", "window must be a positive width in s"),
 ])
 def test_a_trace_window_too_small_or_too_large_is_refused(tmp_path, monkeypatch, capsys, w,
                                                           words):
@@ -145,18 +144,33 @@ def test_a_diagram_name_with_a_nul_runs(tmp_path, monkeypatch, capsys, fast):
     assert "Traceback" not in capsys.readouterr().err
 
 
-# Found by this stop's 5,000-case stress run: an integer parameter beyond the float range
-# (TOML integers are unbounded in Python) raised OverflowError in check and run.
-@pytest.mark.parametrize("value", ["1" + "0" * 400, "[1, -1" + "0" * 400 + "]"])
-def test_an_integer_beyond_the_float_range_is_refused_naming_the_parameter(tmp_path, capsys,
-                                                                           value):
-    f = write(tmp_path, "huge.toml", f'[blocks.g]\ntype = "Gain"\nk = {value}\n')
-    assert main(["check", str(f)]) == 2
+# Found by this stop's 5,000-case stress run: an integer beyond the float range (Python's tomllib
+# reads integers of any length) raised OverflowError in check, run and sweep. TOML's integers
+# are 64-bit, so the file is refused where it is read, naming the line.
+@pytest.mark.parametrize(("value", "line"), [
+    ("1" + "0" * 400, 3), ("[1, -9_223_372_036_854_775_809]", 3), ("9223372036854775807", None)])
+def test_an_integer_beyond_64_bits_is_refused_at_its_line(tmp_path, capsys, value, line):
+    f = write(tmp_path, "huge.toml", f'[blocks.g]\ntype = "Constant"\nvalue = {value}\n')
+    code = main(["check", str(f)])
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    assert "huge.toml: [blocks.g] (line 3): block 'g' (Gain): parameter 'k'" in err
-    assert "within the float range" in err
+    if line is None:  # 2^63 - 1 is a TOML integer
+        assert code == 0
+        return
+    assert code == 2
+    assert f"huge.toml: line {line}: [blocks.g.value]: an integer of " in err
+    assert "TOML integers are 64-bit" in err
     assert "0" * 40 not in err  # the value is described, not echoed
+
+
+def test_a_campaign_or_a_set_value_beyond_64_bits_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(DIAGRAMS / "example_servo.toml", tmp_path / "servo.toml")
+    write(tmp_path, "c.toml", CAMPAIGN.format(hi="1" + "0" * 30, n="3"))
+    assert main(["sweep", "c.toml"]) == 2
+    assert "c.toml: line 7: " in capsys.readouterr().err
+    assert main(["run", "servo.toml", "--set", "kp.k=" + "1" * 30]) == 2
+    assert "an integer of 30 digits" in capsys.readouterr().err
 
 
 def test_an_unknown_top_level_key_lists_the_known_ones_once(tmp_path, capsys):
