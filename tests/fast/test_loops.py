@@ -9,7 +9,7 @@ import pytest
 pytest.importorskip("numba")
 
 import blocksim as bs  # noqa: E402
-from blocksim.backends.numba import loops  # noqa: E402
+from blocksim.backends.numba import codegen, loops  # noqa: E402
 from blocksim.backends.numba.plan import module_cached  # noqa: E402
 from blocksim.library import Gain, Integrator, Sum  # noqa: E402
 
@@ -32,9 +32,12 @@ def ring(n: int) -> bs.CompiledModel:
 
 def test_the_loop_is_shared_and_gives_the_plain_numbers(monkeypatch, tmp_path):
     # A fresh cache: the module is not cached until the first run builds it; the loop is
-    # the one every fixed-step diagram of this process runs, bound to this module.
+    # the one every fixed-step diagram of this process runs, bound to this module (a
+    # right-hand side too large to inline, as here with the limit at 0).
     monkeypatch.setenv("BLOCKSIM_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(codegen, "INLINE_RHS_LINES", 0)
     m = ring(3)
+    assert f"def {loops.LOCAL_LOOP}(" not in codegen.generate(m.plan, m.name).source
     assert module_cached(m.plan, m.name, "rk4") is False
     fast = bs.simulate(m, 0.5, fast=True, **RK4)
     assert fast.meta["fast_path"]["loop_cache"] in {"hit", "miss", "ahead", "memory"}
@@ -55,6 +58,20 @@ def test_the_loop_is_shared_and_gives_the_plain_numbers(monkeypatch, tmp_path):
     fp.module.evaluate(0.2, x, dx2, P, W, 0)
     np.testing.assert_array_equal(dx1, dx2)
     assert loops.is_cached(name)
+
+
+def test_a_small_rhs_gets_the_modules_own_loop_with_it_inlined(monkeypatch, tmp_path):
+    monkeypatch.setenv("BLOCKSIM_CACHE_DIR", str(tmp_path))
+    m = ring(2)
+    fp = m.fast_plan()
+    assert "forceinline=True" in fp.source and f"def {loops.LOCAL_LOOP}(" in fp.source
+    assert module_cached(m.plan, m.name, "rk4") is False  # its own loop: not compiled yet
+    fast = bs.simulate(m, 0.5, fast=True, **RK4)
+    assert fp.prepare_loop().func is getattr(fp.module, loops.LOCAL_LOOP)
+    assert module_cached(m.plan, m.name, "rk4") is True
+    plain = bs.simulate(m, 0.5, fast=False, **RK4)
+    np.testing.assert_array_equal(fast.X, plain.X)
+    np.testing.assert_array_equal(fast.Y, plain.Y)
 
 
 def test_a_plan_too_large_or_not_compilable_cannot_be_told_cached(monkeypatch):

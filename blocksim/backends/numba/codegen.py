@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from blocksim.backends.numba.fixed_loop import local_loop
 from blocksim.backends.python import group_step
 from blocksim.plan import DERIVATIVES, ExecutionPlan, Step, Store
 from blocksim.plan.hybrid import GUARDS
@@ -37,7 +38,8 @@ from blocksim.plan.hybrid import GUARDS
 #:    kernels inlined by LLVM (forceinline), not at numba's IR level.
 #: 5: the loops are not part of the module: compiled once per machine, they call its
 #:    functions by address (blocksim.backends.numba.loops).
-#: 6: one function, evaluate(..., mode), for the right-hand side and the outputs.
+#: 6: one function, evaluate(..., mode), for the right-hand side and the outputs; a small
+#:    one inlined into the module's own fixed-step loop.
 CODEGEN_VERSION = 6
 
 #: Generated lines per function. numba types and LLVM optimises each function as a whole, at a
@@ -47,6 +49,16 @@ CODEGEN_VERSION = 6
 #: grow linearly with the diagram. Every signal already lives in W, so nothing is passed
 #: between parts; one call per part costs nanoseconds. Smaller diagrams keep one function.
 CHUNK_LINES = 400
+
+#: Generated lines of a right-hand side small enough to be inlined into a fixed-step loop of
+#: the module's own (``integrate_local``, numba's ``forceinline``: LLVM's alwaysinline),
+#: instead of the shared loop's call through a pointer. A call passes each of its four arrays
+#: as seven values, most on the stack, and the loop cannot keep anything in registers
+#: across it: for a small diagram that glue is a noticeable part of an evaluation (the
+#: td-ndo loop's RK4 run: 1.5-1.7x the numba floor through the pointer, 1.3-1.4x inlined,
+#: the same numbers bit for bit). Such a loop compiles in about a second; the RK45 loop,
+#: which takes several, stays shared.
+INLINE_RHS_LINES = 200
 
 # Explicit signatures: the module's functions are compiled (or loaded from the cache) when it
 # is imported, with exactly these types, so no call during a run compiles anything, and the
@@ -203,9 +215,10 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
             line_leaf[len(src)] = li
 
     def function(fname: str, sig: str, args: str, doc: str,
-                 items: list[tuple[list[str], int]]) -> None:
+                 items: list[tuple[list[str], int]], inline_lines: int = 0) -> bool:
         # One function, or for a large diagram a sequence of part functions called in order
-        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size.
+        # (see CHUNK_LINES): numba and LLVM then compile pieces of bounded size. A function
+        # of at most inline_lines lines is inlined into its callers; returns whether.
         groups: list[list[tuple[list[str], int]]] = [[]]
         size = 0
         for item in items:
@@ -221,14 +234,16 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                 for lines, li in group:
                     emit(lines, li)
                 src.append("    return")
-        src.extend(["", "", f'@njit("{sig}", cache=True)', f"def {fname}({args}):",
-                    f'    """{doc}"""'])
+        inline = len(groups) == 1 and size <= inline_lines
+        src.extend(["", "", f'@njit("{sig}", cache=True{", forceinline=True" if inline else ""})',
+                    f"def {fname}({args}):", f'    """{doc}"""'])
         if len(groups) > 1:
             src.extend(f"    {fname}_{g}({args})" for g in range(len(groups)))
         else:
             for lines, li in groups[0]:
                 emit(lines, li)
         src.append("    return")
+        return inline
 
     steps = plan.output_steps
     # One body for both: the output calls in order (those the derivatives do not need only
@@ -238,9 +253,10 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
               steps[k].leaf) for k in range(len(steps))]
     items += [(_when("mode == 0", lines), s.leaf)
               for lines, s in zip(per_state, plan.derivative_steps, strict=True)]
-    function("evaluate", SIG_EVALUATE, "t, X, dX, P, W, mode",
-             "mode 0: dX = x'(t, X) (the calls that reach a state derivative, then the "
-             "derivatives); mode 1: every output into W[:NY] (dX unused).", items)
+    local = function("evaluate", SIG_EVALUATE, "t, X, dX, P, W, mode",
+                     "mode 0: dX = x'(t, X) (the calls that reach a state derivative, then "
+                     "the derivatives); mode 1: every output into W[:NY] (dX unused).", items,
+                     INLINE_RHS_LINES)
     src.extend(_ENTRY_POINTS)
     for g, grp in enumerate(plan.groups):
         function(f"grp{g}", SIG_RHS, "t, X, dX, P, W",
@@ -256,6 +272,8 @@ def generate(plan: ExecutionPlan, name: str) -> Generated:
                  "Every output into W[:NY], then the guards into G.",
                  [(per_call[k], steps[k].leaf) for k in range(len(steps))] + guard_items)
     source = "\n".join(src) + "\n"
+    if local:  # a small right-hand side: its own fixed-step loop, with evaluate inlined
+        source += local_loop(plan.hybrid, bool(plan.n_guards))
     return Generated(source, kernels, n_work, line_leaf)
 
 

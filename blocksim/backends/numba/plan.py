@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import threading
 import time as _time
 from typing import TYPE_CHECKING, Any
@@ -118,7 +119,9 @@ def _build(plan: ExecutionPlan, name: str, solver: str | None) -> FastPlan:
     fresh = not cache.is_loaded(key) and not cache.module_path(key).exists()
     path = cache.module_file(key, gen.source)
     if fresh and solver is not None:  # compiled here from scratch: the loop meanwhile
-        loops.compile_ahead(loops.needed(plan.hybrid, bool(plan.n_guards), solver))
+        own = f"def {loops.LOCAL_LOOP}(" in gen.source and solver in _fixed_step()
+        loops.compile_ahead([] if own else loops.needed(plan.hybrid, bool(plan.n_guards),
+                                                        solver))
     try:
         mod, reused = cache.load_module(path, key, namespace)
     except Exception as exc:  # numba rejected something: find which block, then report it
@@ -166,15 +169,20 @@ def module_cached(plan: ExecutionPlan, name: str, solver: str | None = None) -> 
         gen, _, key = _generated(plan, name)
     except Exception:  # the build fails too, and says why
         return None
-    if not cache.is_loaded(key):
-        path = cache.module_path(key)
-        if not (path.exists() and all(cache.numba_index(path, fn)
-                                      for fn in _EAGER.findall(gen.source))):
-            return False
     hybrid, guards = plan.hybrid, bool(plan.n_guards)
-    if solver is None or (guards and solver not in _fixed_step()):
+    fixed = solver is not None and solver in _fixed_step()
+    local = fixed and f"def {loops.LOCAL_LOOP}(" in gen.source  # the module's own loop
+    if cache.is_loaded(key):
+        if local:
+            return bool(getattr(sys.modules[cache.module_name(key)], loops.LOCAL_LOOP).signatures)
+    else:
+        path = cache.module_path(key)
+        if not (path.exists() and all(cache.numba_index(path, fn) for fn in (
+                *_EAGER.findall(gen.source), *((loops.LOCAL_LOOP,) if local else ())))):
+            return False
+    if local or solver is None or (guards and not fixed):
         return True
-    loop = (loops.loop_name(hybrid, guards) if solver in _fixed_step()
+    loop = (loops.loop_name(hybrid, guards) if fixed
             else "rk45" if solver == "RK45" else "rhs_finite")
     return loops.is_cached(loop)
 
@@ -283,7 +291,12 @@ class FastPlan:
                 return self._ready[attr]
             t0 = _time.perf_counter()
             try:
-                loop, how = loops.prepare(attr, signature)
+                if attr == loops.LOCAL_LOOP:  # the module's own (a small rhs inlined)
+                    loop = getattr(self.module, attr)
+                    loop.compile(signature)
+                    how = "hit" if sum(loop.stats.cache_hits.values()) else "miss"
+                else:
+                    loop, how = loops.prepare(attr, signature)
             except Exception as exc:  # the same code for every diagram: unexpected
                 raise FastPathError(f"{self.name}: numba cannot compile the {what}: "
                                     f"{_first_line(exc)}") from exc
@@ -310,8 +323,9 @@ class FastPlan:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
         hybrid, guards = self.plan.hybrid, bool(self.plan.n_guards)
-        return self._prepare(loops.loop_name(hybrid, guards),
-                             loops.loop_signature(hybrid, guards), "fixed-step loop")
+        name = loops.LOCAL_LOOP if hasattr(self.module, loops.LOCAL_LOOP) else loops.loop_name(
+            hybrid, guards)
+        return self._prepare(name, loops.loop_signature(hybrid, guards), "fixed-step loop")
 
     def prepare_rk45(self) -> Any:
         """Compile (or load) the compiled RK45 loop now; returns it.
