@@ -359,7 +359,8 @@ def run_rk45(t_end: float = 300.0, rtol: float = 1e-7, atol: float = 1e-9,
     settings = RunSettings(solver="RK45", t_start=0.0, t_end=t_end, rtol=rtol, atol=atol,
                            log_dt=log_dt).check()
     times = settings.times([0.0, GAINS["t_on"]])  # the blocks' breakpoints (steps, switch-on)
-    run = SimpleNamespace(plan=SimpleNamespace(prepare_rk45=lambda: loop),
+    every_state = SimpleNamespace(layout=SimpleNamespace(continuous_index=None))  # all continuous
+    run = SimpleNamespace(plan=SimpleNamespace(prepare_rk45=lambda: loop, plan=every_state),
                           n_states=N_STATES, n_outputs=0, P=parameters(Lambda),
                           W=np.zeros(N_WORK), hit=None)  # no discrete sample hits
     t0 = time.perf_counter()
