@@ -130,13 +130,21 @@ class CompiledModel:
             bound = dataclasses.replace(bound, hit=ref.hit, guards=ref.guards)
         return bound
 
-    def fast_plan(self) -> FastPlan:
+    @property
+    def fast_plan_known(self) -> bool:
+        """Whether :meth:`fast_plan` has been called on this model: its compiled plan, or the
+        reason it cannot be built, is known and a call returns (or raises) at once."""
+        return self._fast is not None
+
+    def fast_plan(self, solver: str | None = None) -> FastPlan:
         """The compiled fast path of this model (:mod:`blocksim.backends.numba`), built on first
         use.
 
         Building generates and compiles the model's numba module, or loads it from the disk
         cache; later calls (and every run of this model) reuse it. Parameters are bound per
-        run (:meth:`FastPlan.bind`), so changing them needs no rebuild.
+        run (:meth:`FastPlan.bind`), so changing them needs no rebuild. ``solver`` (the
+        run's, when known) lets a cold build compile the loop that solver needs in a worker
+        process meanwhile (:func:`blocksim.backends.numba.loops.compile_ahead`).
 
         Raises:
             FastPathError: the fast path cannot run this model (numba missing, a block not
@@ -146,7 +154,7 @@ class CompiledModel:
             from blocksim.backends.numba import build_plan
 
             try:
-                self._fast = build_plan(self.plan, self.name)
+                self._fast = build_plan(self.plan, self.name, solver)
             except FastPathError as err:
                 self._fast = err
         if isinstance(self._fast, FastPathError):

@@ -75,7 +75,7 @@ def choose_path(model: CompiledModel, fast: Any, solver: str) -> tuple[Any, dict
             raise FastPathError(f"{model.name}: the fast path was required but {why}")
         return None, {"used": False, "reason": why}
     try:
-        plan = model.fast_plan()
+        plan = model.fast_plan(solver)  # a cold build compiles its loop meanwhile
         if solver in FIXED_STEP:
             plan.prepare_loop()
         elif model.plan.n_guards:
