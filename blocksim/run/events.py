@@ -45,6 +45,7 @@ from blocksim.run.solvers import (
     checked_rhs,
     narrowed,
     sample_logger,
+    steps_below_floor,
 )
 from blocksim.run.stepping import hermite, rk_step
 
@@ -209,6 +210,7 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
     log = sample_logger(fns.outputs, keep, traj, last)
     k = 0  # next log time
     pieces = times.pieces
+    floor, below = settings.step_floor(), 0  # below: steps in a row under the floor
     for j, (a, b) in enumerate(pieces):
         final = j == len(pieces) - 1
         fun = checked_rhs(fns.rhs, b, last)
@@ -267,8 +269,10 @@ def integrate_events_adaptive(fns: Any, ev: EventState, x0: np.ndarray, times: R
                 log(tk, x_new if tk == t_new else dense(tk))
                 k += 1
             ev.after_step(g_new)
+            h = float(solver.step_size or 0.0)
+            below = steps_below_floor(below, h, floor, solver.status == "running")
             stop = budget_failure(settings.solver, settings, traj.n_rhs + int(solver.nfev), t_new,
-                                  float(solver.step_size or 0.0), solver.status == "running", x_new)
+                                  h, below, x_new)
             if stop is not None:  # the evaluation budget and the smallest step
                 raise stop
             if t_new > t_resume > -math.inf and solver.status == "running":

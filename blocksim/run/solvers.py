@@ -67,12 +67,28 @@ class SolverFailure(Exception):
         self.t, self.x = t, x
 
 
+#: Accepted steps in a row, inside a piece (not clipped at its end), below the run's time
+#: resolution (:meth:`~blocksim.run.settings.RunSettings.step_floor`) after which an adaptive
+#: run stops. One such step is no collapse: scipy's initial-step rule, restarting a piece at a
+#: state that is zero to round-off (x' = -x(t - 1) from x = 1 reaches x(1) = 0), takes ten
+#: ulps of t as its first step and then grows it tenfold a step; a step that keeps shrinking
+#: stays below for thousands.
+BELOW_FLOOR_STEPS = 16
+
+
+def steps_below_floor(below: int, h: float, floor: float, inside: bool) -> int:
+    """The count of accepted steps in a row below ``floor``, after a step ``h`` (``inside``:
+    not clipped at the end of its piece)."""
+    return below + 1 if inside and 0.0 < h < floor else 0
+
+
 def budget_failure(method: str, settings: RunSettings, spent: int, t: float, h: float,
-                   inside: bool, x: np.ndarray) -> SolverFailure | None:
+                   below: int, x: np.ndarray) -> SolverFailure | None:
     """The :class:`SolverFailure` of an adaptive run that has made more than
-    ``settings.max_rhs`` right-hand-side evaluations (``spent``) or whose last step ``h``,
-    ending at ``t`` ``inside`` a piece (not clipped at its end), fell below the run's time
-    resolution (:meth:`~blocksim.run.settings.RunSettings.step_floor`); ``None`` if neither.
+    ``settings.max_rhs`` right-hand-side evaluations (``spent``) or whose last ``below``
+    accepted steps, the last ``h`` ending at ``t``, were all below the run's time resolution
+    (:meth:`~blocksim.run.settings.RunSettings.step_floor`) inside their pieces, more than
+    :data:`BELOW_FLOOR_STEPS` of them; ``None`` if neither.
     """
     floor = settings.step_floor()
     cause = ("the solution changes faster than the solver can follow (a fast oscillation, a "
@@ -82,9 +98,10 @@ def budget_failure(method: str, settings: RunSettings, spent: int, t: float, h: 
                f"{settings.max_rhs}; its last step was {h:.3g} s. If the step keeps "
                f"shrinking, {cause}; raise max_rhs ([solver] max_rhs, --max-rhs) if the run "
                "needs more evaluations")
-    elif inside and 0.0 < h < floor:
+    elif below > BELOW_FLOOR_STEPS:
         why = (f"the step size fell to {h:.3g} s, below the time resolution of the run "
-               f"({floor:.3g} s), after {spent} right-hand-side evaluations: {cause}")
+               f"({floor:.3g} s) for {below} steps in a row, after {spent} right-hand-side "
+               f"evaluations: {cause}")
     else:
         return None
     return SolverFailure(f"{method} stopped at t = {t:.10g} s: {why}", t,
@@ -391,6 +408,7 @@ def integrate_adaptive(
     solver_class = getattr(scipy.integrate, method)
     jac = bound_jacobian(jac, outputs, rhs_checks_finite)
     floor, max_rhs = settings.step_floor(), settings.max_rhs
+    below = 0  # accepted steps in a row below the floor (BELOW_FLOOR_STEPS)
     last_report = _time.perf_counter()
     for j, (a, b) in enumerate(pieces):
         final = j == len(pieces) - 1
@@ -445,9 +463,9 @@ def integrate_adaptive(
                 # budget_failure's two tests, made here without a call per step
                 spent = traj.n_rhs + nfev_done + int(solver.nfev)
                 h = float(solver.step_size or 0.0)
-                if spent > max_rhs or (0.0 < h < floor and solver.status == "running"):
-                    stop = budget_failure(method, settings, spent, t_new, h,
-                                          solver.status == "running", y_new)
+                below = below + 1 if 0.0 < h < floor and solver.status == "running" else 0
+                if spent > max_rhs or below > BELOW_FLOOR_STEPS:
+                    stop = budget_failure(method, settings, spent, t_new, h, below, y_new)
                     if stop is not None:
                         raise stop
                 if t_new > t_resume > -math.inf and solver.status == "running":

@@ -110,6 +110,31 @@ def test_simulate_uses_it_and_reports_progress(tdndo, monkeypatch):
     assert len(seen) > 10 and seen == sorted(seen) and seen[-1] == 20.0
 
 
+def test_one_step_below_the_time_resolution_after_a_restart_is_no_collapse():
+    # x' = -x(t - 1) from x = 1 (history 1) reaches x(1) = 0 to round-off, where the delay's
+    # breakpoint restarts the solver: scipy's initial-step rule then takes ten ulps of t as
+    # its first step and grows it tenfold a step. That one step must not stop the run (it
+    # did, at rtol <= 1e-8); the method of steps gives x = t^2/2 - 2t + 3/2 on [1, 2].
+    from blocksim.library import Gain, TransportDelay
+
+    d = bs.Diagram("delayed_loop")
+    d.add("x", Integrator(x0=1.0))
+    d.add("lag", TransportDelay(1.0, Ts=0.01, initial=1.0))
+    d.add("neg", Gain(-1.0))
+    d.connect_all(["x.y -> lag.u", "lag.y -> neg.u", "neg.y -> x.u"])
+    model = d.build()
+    runs = [bs.simulate(model, 2.0, solver="RK45", rtol=1e-10, atol=1e-12, log_dt=0.05,
+                        fast=fast) for fast in (True, False)]
+    t = runs[0].t
+    exact = np.where(t <= 1.0, 1.0 - t, t * t / 2 - 2 * t + 1.5)
+    # 1e-15 but for the last steps, whose delayed times straddle the kink of x at t = 1 (the
+    # cubic stencil is exact on either side, not across it)
+    assert np.max(np.abs(runs[0]["x.y"] - exact)[:-1]) < 1e-13
+    assert abs(runs[0]["x.y"][-1] - exact[-1]) < 1e-7
+    np.testing.assert_allclose(runs[0].X, runs[1].X, rtol=0, atol=1e-12)
+    assert runs[0].meta["n_steps"] == runs[1].meta["n_steps"]
+
+
 def test_a_step_below_the_time_resolution_stops_both_paths_alike():
     # x' = x^2, x(0) = 1 blows up at t = 1: the steps shrink to nothing. Both paths stop at
     # the first step inside the horizon below the run's time resolution (long before

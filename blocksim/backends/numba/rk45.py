@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from blocksim.run.solvers import (
+    BELOW_FLOOR_STEPS,
     KernelFault,
     NonFinite,
     Progress,
@@ -59,7 +60,7 @@ SIG_RK45 = ("int64(float64[::1], boolean, int64, float64, int64, float64[::1], i
 
 # Slots of the float state array S and the integer state array I shared with the loop.
 S_T, S_H, S_B, S_BM, S_MAXSTEP, S_RTOL, S_ATOL, S_TF, S_TRES, S_TOLD, S_SQN, S_FLOOR = range(12)
-I_NFEV, I_NSTEPS, I_LOGGED, I_NEXT, I_BUF, I_PHASE = range(6)
+I_NFEV, I_NSTEPS, I_LOGGED, I_NEXT, I_BUF, I_PHASE, I_BELOW = range(7)
 # Which buffer holds the state of the evaluation in progress (for KernelFault / NonFinite).
 BUF_XS, BUF_YN, BUF_Y, BUF_YD = range(4)
 # What the loop returns.
@@ -287,10 +288,14 @@ def rk45(FN, NY, te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD
         for m in range(n):
             Y[m] = YN[m]
             F[m] = K[6, m]
+        # steps in a row inside the piece below the run's time resolution: integrate_adaptive
+        # stops after as many (blocksim.run.solvers.BELOW_FLOOR_STEPS)
         if t_new - t_bound < 0 and h < S[{S_FLOOR}]:
-            # a step inside the piece below the run's time resolution: integrate_adaptive's
-            # budget_failure stops there too
-            return {ST_BELOW_FLOOR}
+            I[{I_BELOW}] += 1
+            if I[{I_BELOW}] > {BELOW_FLOOR_STEPS}:
+                return {ST_BELOW_FLOOR}
+        else:
+            I[{I_BELOW}] = 0
         if t_new - t_bound >= 0:
             return {ST_DONE}
         if S[{S_TRES}] > -math.inf and t_new > S[{S_TRES}]:
@@ -334,6 +339,7 @@ def rk45_source() -> str:
     """The compiled RK45 loop's source (part of :mod:`blocksim.backends.numba.loops`)."""
     names = {k: str(v) for k, v in globals().items()
              if k.startswith(("S_", "I_", "BUF_", "ST_")) and isinstance(v, int)}
+    names["BELOW_FLOOR_STEPS"] = str(BELOW_FLOOR_STEPS)
     src = _TEMPLATE.replace("{TABLEAU}", _tableau())
     for k, v in names.items():
         src = src.replace("{" + k + "}", v)
@@ -389,7 +395,7 @@ def integrate_rk45(
     buffers = (XS, YN, Y, YD)
     S = np.zeros(12)
     S[S_FLOOR] = settings.step_floor()
-    I = np.zeros(6, dtype=np.int64)  # noqa: E741 (the loop's name for it)
+    I = np.zeros(7, dtype=np.int64)  # noqa: E741 (the loop's name for it)
     S[S_RTOL], S[S_ATOL], S[S_SQN] = rtol, atol, n_norm ** 0.5  # scipy's norm divisor
     max_step = float(max_step)
     last_report = _time.perf_counter()
@@ -431,7 +437,7 @@ def integrate_rk45(
                 if status in (ST_RUNNING, ST_DONE):  # the evaluation budget, per chunk
                     stop = budget_failure("RK45", settings, traj.n_rhs + int(I[I_NFEV]) - nfev0,
                                           float(S[S_T]), float(S[S_T] - S[S_TOLD]),
-                                          status == ST_RUNNING, Y)
+                                          int(I[I_BELOW]), Y)
                     if stop is not None:
                         raise stop
                 if status == ST_RUNNING:
@@ -462,7 +468,7 @@ def integrate_rk45(
                     raise NonFinite(float(S[S_TF]), YD.copy(), t_ok)
                 elif status == ST_BELOW_FLOOR:
                     stop = budget_failure("RK45", settings, traj.n_rhs + int(I[I_NFEV]) - nfev0,
-                                          t_ok, float(S[S_T] - S[S_TOLD]), True, Y)
+                                          t_ok, float(S[S_T] - S[S_TOLD]), int(I[I_BELOW]), Y)
                     if stop is None:  # pragma: no cover - the loop tested the same bound
                         raise RuntimeError("compiled RK45 stopped below a floor it was not given")
                     raise stop
