@@ -9,7 +9,7 @@ from __future__ import annotations
 
 LOOP_SOURCE = '''
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def integrate(F, NY, grid, t_hi_of, log_mask, i0, i1, rk4, X, P, W, K, keep, TLOG, XLOG, YLOG, ST):
     """Steps i0 .. i1-1 of a fixed-step run; the arithmetic of blocksim.run.solvers.integrate_fixed.
 

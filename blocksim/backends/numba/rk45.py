@@ -129,7 +129,7 @@ def _rk45_log(FN, NY, tk, x, final, S, I, keep, TLOG, XLOG, YLOG, YD, P, W):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rk45(FN, NY, te, final, start, first_step, max_steps, S, I, Y, F, YN, XS, YD, K, Q, T, keep,
          TLOG, XLOG, YLOG, P, W):
     """Up to max_steps accepted RK45 steps of one piece; scipy.integrate.RK45's arithmetic.
