@@ -269,9 +269,13 @@ def parse_toml_text(text: str, source: str, *, quiet: bool = False) -> dict[str,
     if huge is not None:
         path, v = huge
         line = _line_of_integer(text, v)
-        at = f"line {line}: " if line else ""
-        where = "" if quiet else table_name(path[:4]) + (" ..." if len(path) > 4 else "") + ": "
-        raise DiagramFileError(f"{source}: {at}{where}{_huge_integer(v)}", file=source,
+        # as every message names a place: "file: [table] (line n): key: ..."
+        table = table_name(path[:-1][:4]) + (" ..." if len(path) > 5 else "") if len(
+            path) > 1 else "top level"
+        where = f" {table}" if not quiet else ""
+        at = f" (line {line})" if line else ""
+        key = f"{path[-1]!r}: " if path and not quiet else ""
+        raise DiagramFileError(f"{source}:{where}{at}: {key}{_huge_integer(v)}", file=source,
                                line=line)
     return doc
 

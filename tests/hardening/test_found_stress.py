@@ -158,7 +158,7 @@ def test_an_integer_beyond_64_bits_is_refused_at_its_line(tmp_path, capsys, valu
         assert code == 0
         return
     assert code == 2
-    assert f"huge.toml: line {line}: [blocks.g.value]: an integer of " in err
+    assert f"huge.toml: [blocks.g] (line {line}): 'value': an integer of " in err
     assert "TOML integers are 64-bit" in err
     assert "0" * 40 not in err  # the value is described, not echoed
 
@@ -168,7 +168,8 @@ def test_a_campaign_or_a_set_value_beyond_64_bits_is_refused(tmp_path, monkeypat
     shutil.copy(DIAGRAMS / "example_servo.toml", tmp_path / "servo.toml")
     write(tmp_path, "c.toml", CAMPAIGN.format(hi="1" + "0" * 30, n="3"))
     assert main(["sweep", "c.toml"]) == 2
-    assert "c.toml: line 7: " in capsys.readouterr().err
+    assert """c.toml: [sets.grid.vary."kp.k"] (line 7): 'linspace': an integer of 31 digits""" \
+        in capsys.readouterr().err
     assert main(["run", "servo.toml", "--set", "kp.k=" + "1" * 30]) == 2
     assert "an integer of 30 digits" in capsys.readouterr().err
 

@@ -157,7 +157,8 @@ top = {{ fn = "max_abs", signal = "i.y" }}
 
 
 @pytest.mark.parametrize("t_end, words", [("9223372036854775807", "MAX_STEPS"),
-                                          ("1" + "0" * 400, "finite")])
+                                          ("1e400", "finite"),
+                                          ("1" + "0" * 400, "TOML integers are 64-bit")])
 def test_campaign_horizon_refused(tmp_path, capsys, monkeypatch, t_end, words):
     (tmp_path / "d.toml").write_text(DIAGRAM)
     (tmp_path / "c.toml").write_text(CAMPAIGN.format(t_end=t_end))
