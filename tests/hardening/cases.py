@@ -56,6 +56,9 @@ class Case:
         if tree.exists():
             shutil.rmtree(tree)
         shutil.copytree(SHIPPED, tree)
+        if self.kind == "campaign":  # the diagrams it sweeps: their horizons cut too
+            for p in tree.rglob("*.toml"):
+                p.write_bytes(cut_horizon(p.read_bytes()))
         (root / "outside").mkdir(parents=True, exist_ok=True)
         (root / "outside" / "secret.toml").write_text(
             f'{SENTINEL} = "{SENTINEL}"\n[blocks.{SENTINEL}]\ntype = "Gain"\n', encoding="utf-8")
@@ -101,16 +104,22 @@ class Source:
     kind: str
 
 
+def cut_horizon(raw: bytes) -> bytes:
+    """``raw`` with a ``t_end`` over 20 s cut to 2 s. A valid campaign mutant is swept for real
+    (two cases): its AHV horizons (170 and 300 s) are cut so that the cases stay well inside
+    the timeout, and so are the diagrams' in the sandbox, which a campaign whose own
+    ``t_end`` a mutation deleted falls back to."""
+    return re.sub(rb"(?m)^t_end = (\d+(?:\.\d*)?)", lambda m: m.group(0) if float(
+        m.group(1)) <= 20 else b"t_end = 2.0", raw, count=1)
+
+
 def shipped_files() -> list[Source]:
     """Every ``.toml`` file under ``diagrams/``, sorted by path (campaign horizons cut)."""
     out = []
     for p in sorted(SHIPPED.rglob("*.toml")):
         raw = p.read_bytes()
         if b"[campaign]" in raw:
-            # A valid mutant is swept for real: cut the AHV campaigns' horizons (170 and
-            # 300 s) to 2 s so that two cases stay well inside the timeout.
-            raw = re.sub(rb"(?m)^t_end = (\d+(?:\.\d*)?)", lambda m: m.group(0) if float(
-                m.group(1)) <= 20 else b"t_end = 2.0", raw, count=1)
+            raw = cut_horizon(raw)
         doc = tomllib.loads(raw.decode("utf-8"))
         out.append(Source(p.relative_to(SHIPPED).as_posix(), raw, doc,
                           "campaign" if "campaign" in doc else "diagram"))
