@@ -6,7 +6,7 @@ import control
 import numpy as np
 
 import blocksim as bs
-from blocksim.library import LTI, Gain, Step, Sum
+from blocksim.library import LTI, Expression, Gain, Integrator, Step, Sum
 
 # examples/pvtol-nested.py: planar VTOL, inner (roll) and outer (lateral) loops.
 M, J, R, G, C = 4.0, 0.0475, 0.25, 9.8, 0.05
@@ -15,6 +15,20 @@ PO = control.tf([1], [M, C, 0])  # outer loop process (position)
 CI = 200 * control.tf([1, 2], [1, 50])  # lead compensator, inner
 CO = -2 * control.tf([1, 0.3], [1, 10])  # lead compensator, outer
 HI = control.parallel(control.feedback(CI, PI), -M * G * control.feedback(CI * PI, 1))
+
+
+def ring(n: int) -> bs.Diagram:
+    """n integrators in a ring through an expression each: a sparse Jacobian whose
+    Expression blocks are differenced."""
+    d = bs.Diagram("ring")
+    for k in range(n):
+        d.add(f"i{k}", Integrator(x0=0.1 * k))
+        d.add(f"f{k}", Expression("-x + 0.5*sin(v)", inputs={"x": 1, "v": 1}))
+    for k in range(n):
+        d.connect(f"i{k}.y -> f{k}.x")
+        d.connect(f"i{(k - 1) % n}.y -> f{k}.v")
+        d.connect(f"f{k}.y -> i{k}.u")
+    return d
 
 
 def pvtol_nested() -> bs.Diagram:

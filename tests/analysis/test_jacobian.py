@@ -16,6 +16,7 @@ from blocksim.analysis.jacobian import (
 )
 from blocksim.library import Expression, Integrator
 from tests.analysis.cases import G, M, pvtol_nested
+from tests.analysis.cases import ring as cases_ring
 
 
 def block_ss(model: bs.CompiledModel, name: str, inputs: str, outputs: str) -> control.StateSpace:
@@ -100,21 +101,8 @@ def test_vdp_state_jacobian_is_the_analytic_one():
         np.testing.assert_allclose(jac(0.0, np.array(x)), ref, rtol=1e-14, atol=1e-14)
 
 
-def chain(n: int) -> bs.Diagram:
-    """n integrators in a ring through an expression each: a sparse Jacobian."""
-    d = bs.Diagram("ring")
-    for k in range(n):
-        d.add(f"i{k}", Integrator(x0=0.1 * k))
-        d.add(f"f{k}", Expression("-x + 0.5*sin(v)", inputs={"x": 1, "v": 1}))
-    for k in range(n):
-        d.connect(f"i{k}.y -> f{k}.x")
-        d.connect(f"i{(k - 1) % n}.y -> f{k}.v")
-        d.connect(f"f{k}.y -> i{k}.u")
-    return d
-
-
 def test_pattern_and_what_the_solvers_get():
-    ring = chain(10).build()
+    ring = cases_ring(10).build()
     pat = jacobian_pattern(ring.plan)
     expect = np.eye(10, dtype=bool) | np.roll(np.eye(10, dtype=bool), 1, axis=1).T
     np.testing.assert_array_equal(pat, expect)

@@ -14,22 +14,9 @@ from blocksim.backends.numba.jacobian import eliminate, eliminate_py
 from blocksim.library import Expression, Integrator
 from blocksim.run.direct import compiled_rhs
 from blocksim.run.solvers import KernelFault, NonFinite, checked_rhs
-from tests.analysis.cases import pvtol_nested
+from tests.analysis.cases import pvtol_nested, ring
 
 numba = pytest.importorskip("numba")
-
-
-def ring(n: int) -> bs.Diagram:
-    """n integrators in a ring through an expression each (Expression: differenced)."""
-    d = bs.Diagram("ring")
-    for k in range(n):
-        d.add(f"i{k}", Integrator(x0=0.1 * k))
-        d.add(f"f{k}", Expression("-x + 0.5*sin(v)", inputs={"x": 1, "v": 1}))
-    for k in range(n):
-        d.connect(f"i{k}.y -> f{k}.x")
-        d.connect(f"i{(k - 1) % n}.y -> f{k}.v")
-        d.connect(f"f{k}.y -> i{k}.u")
-    return d
 
 
 @pytest.mark.parametrize("build", [lambda: vdp_diagram(7.0), pvtol_nested, lambda: ring(4)])
