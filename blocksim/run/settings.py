@@ -303,8 +303,8 @@ class RunTimes:
         """The fixed-step grid (steps of ``dt`` plus breakpoints and log times), the mask of
         the steps whose start is logged, and each step's last evaluation time: its end, or
         just before it when the end is a breakpoint (the next piece sees the switch)."""
-        grid = time_grid(self.t0, self.t1, dt, [*self.breakpoints, *self.t_log.tolist(),
-                                                *self.hits.tolist()])
+        grid = time_grid(self.t0, self.t1, dt, np.concatenate(
+            [np.asarray(self.breakpoints, dtype=np.float64), self.t_log, self.hits]))
         # Each log time is a grid point up to round-off (time_grid merged it with its
         # neighbour: 0.05*3 and 0.001*150 differ in the last bit), so mark the nearest
         # grid point rather than testing exact membership, which dropped samples.
