@@ -345,6 +345,24 @@ def ahvfloor_render(d: dict[str, Any]) -> list[str]:
     return ahv_floor.render(d)
 
 
+def campaign_render(d: dict[str, Any], floor: dict[str, Any] | None) -> list[str]:
+    """Part (k), rendered by its own module, with the least time the sweep could take if
+    every case cost what part (f)'s hand-fused floor run costs (``floor``: that part)."""
+    from bench.parts import campaign_time
+
+    out = campaign_time.render(d)
+    run = (floor or {}).get("floor_run") or {}
+    if run.get("status") == "ok" and d.get("cases") and d.get("workers"):
+        bound = d["cases"] * run["wall_s"] / d["workers"]
+        out += ["", f"At the hand-fused floor's cost of one 300 s run (part (f): "
+                f"{_s(run['wall_s'])} s, the same RK45 loop and settings, no signal logged "
+                f"but the states), {d['cases']} runs on {d['workers']} workers would take "
+                f"at least {bound:.0f} s: the floor of this sweep, against the target of "
+                f"{campaign_time.TARGET_S:g} s; the sweep took {d['wall_s'] / bound:.2f}x "
+                "that floor."]
+    return out
+
+
 def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
     """The whole RESULTS.md."""
     peers = m.get("peer_envs", {})
@@ -394,7 +412,9 @@ def render(parts: dict[str, dict[str, Any] | None], m: dict[str, Any]) -> str:
                 ("firstrun", "## (h) The main job's first run, by phase", firstrun_render),
                 ("stiff", "## (i) Stiff: Radau with the diagram's Jacobian", stiff_render),
                 ("tworate", "## (j) Sample hits: two rates on the compiled path",
-                 tworate_render)]
+                 tworate_render),
+                ("campaign", "## (k) The 1,032-run campaign on 2 workers",
+                 lambda d: campaign_render(d, parts.get("ahvfloor")))]
     for key, title, fn in sections:
         d = parts.get(key)
         out += ["", title, ""]

@@ -2,7 +2,7 @@
 
 Run from the repository root with blocksim's environment::
 
-    python bench/run_all.py                  # everything (about 45 min on 2 cores)
+    python bench/run_all.py                  # everything (about 50 min on 2 cores)
     python bench/run_all.py --quick          # short horizons: a smoke test (about 3 min;
                                              # writes bench/_out/quick/, not RESULTS.md)
     python bench/run_all.py --skip-peers     # blocksim and the floors only
@@ -59,6 +59,11 @@ Parts:
     offset 0.005 s) against the same loop without its discrete blocks, 300 s at dt = 1e-3;
     the requirement is a ratio of at most 1.5 (``bench/parts/two_rate.py``, also
     ``python -m bench.parts.two_rate``).
+(k) ``campaign`` — the shipped 1,032-run campaign (``diagrams/campaign_uncertainty.toml``)
+    swept on 2 worker processes, timed as a whole, its results checked against the last run
+    of this part (a digest) and its first 16 cases recomputed one by one, bit for bit
+    (``bench/parts/campaign_time.py``, also ``python -m bench.parts.campaign_time``); beside
+    it the least such a sweep could take at the cost of part (f)'s hand-fused floor run.
 """
 
 from __future__ import annotations
@@ -83,6 +88,7 @@ if str(ROOT) not in sys.path:
 from bench import batch_bench, envs, report, tdndo  # noqa: E402
 from bench.parts.ahv_floor import part_ahvfloor  # noqa: E402
 from bench.parts.ahv_job import part_ahv  # noqa: E402
+from bench.parts.campaign_time import part_campaign  # noqa: E402
 from bench.parts.check_time import part_check  # noqa: E402
 from bench.parts.common import BENCH, log, machine_load  # noqa: E402
 from bench.parts.first_run import part_first_run  # noqa: E402
@@ -94,7 +100,7 @@ from bench.parts.two_rate import part_tworate  # noqa: E402
 
 OUT = BENCH / "_out"
 PARTS = ("tdndo", "ahv", "scaling", "profile", "batch", "ahvfloor", "check", "firstrun",
-         "stiff", "tworate")
+         "stiff", "tworate", "campaign")
 
 
 def parse_only(only: str | None) -> tuple[set[str], set[str]]:
@@ -162,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
                                     rounds=1 if args.quick else 3),
         "tworate": lambda: part_tworate(30.0 if args.quick else 300.0,
                                         rounds=1 if args.quick else 5),
+        "campaign": lambda: part_campaign(2, check_cases=4 if args.quick else 16,
+                                          limit=8 if args.quick else None),
     }
     for part in PARTS:
         if part not in parts or args.report_only:
