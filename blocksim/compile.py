@@ -255,8 +255,18 @@ class CompiledModel:
 
         n_wires = sum(len(v) for v in self.flat.drivers.values())
         n_blocks = sum(1 for b in self.blocks if not isinstance(b, Inport))
-        return (f"{self.name}: {n_blocks} blocks, {n_wires} wired elements, {self.n_states} "
-                f"states, {len(self.calls)} calls in the execution order, "
+        lay = self.layout
+        # X also holds the engine's copies of sampled blocks' outputs (held between hits):
+        # storage, not states, so they are counted apart
+        n_held = int(lay.n_states - lay.n_block_states)
+        n_disc = int(np.count_nonzero(lay.discrete_mask))
+        states = f"{lay.n_block_states} states"
+        if n_disc:
+            states += f" ({lay.n_block_states - n_disc} continuous, {n_disc} discrete)"
+        if n_held:
+            states += f", {n_held} held output elements"
+        return (f"{self.name}: {n_blocks} blocks, {n_wires} wired elements, {states}, "
+                f"{len(self.calls)} calls in the execution order, "
                 f"{self.n_outputs} output elements")
 
 

@@ -3,10 +3,13 @@ graph`` colours blocks by rate."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import blocksim as bs
 from blocksim.cli.check import rate_lines
 from blocksim.drawing.dot import to_dot
 from blocksim.drawing.layout import COLORS, RATE_COLORS, rate_colors
+from blocksim.files import DiagramFile
 from blocksim.model.block import Block
 from blocksim.model.ports import Port
 from blocksim.model.sample import discrete
@@ -57,6 +60,17 @@ def test_check_lists_each_blocks_rate():
     d.blocks.pop("h")
     d.expose_input("u", "plant.u")
     assert rate_lines(d.build()) == []  # a continuous diagram: the summary line only
+
+
+def test_the_summary_counts_held_outputs_apart_from_states():
+    # X holds the plant's state and the engine's copies of the two holds' outputs
+    m = diagram().build()
+    assert m.n_states == 3
+    assert "1 states, 2 held output elements," in m.summary()
+    two_rate = DiagramFile.read(Path(__file__).parents[2] / "diagrams" / "examples"
+                                / "two_rate.toml").build()
+    assert ("3 states (1 continuous, 2 discrete), 3 held output elements,"
+            in two_rate.summary())
 
 
 def test_graph_colours_blocks_by_rate():
