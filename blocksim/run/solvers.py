@@ -446,8 +446,8 @@ def integrate_adaptive(
                 try:
                     message = solver.step()
                 except NonFinite as e:
-                    nfev_done += int(solver.nfev)
-                    solver = narrowed(solver_class, fun, solver, e, b, max_step, opts)
+                    solver, nfev_done = (narrowed(solver_class, fun, solver, e, b, max_step, opts),
+                                         nfev_done + int(solver.nfev))  # (once if it raises)
                     t_resume = float(e.t)
                     continue
                 if solver.status == "failed":
