@@ -133,6 +133,10 @@ def run_context(model: CompiledModel, ctx: RunContext, settings: RunSettings,
         # traj is passed in so that a failure keeps the samples computed before it.
         elif plan is not None and settings.solver == "RK45" and plan.rk45_applies(settings):
             fns.integrate_rk45(X0, times, settings, keep, progress, traj)
+        elif plan is not None and settings.solver == "Radau" and plan.radau_applies(
+                settings, jac := solver_jacobian(model.plan, P, "Radau")):
+            meta["fast_path"]["loop"] = "radau"  # the compiled Radau, not scipy's
+            fns.integrate_radau(X0, times, settings, keep, jac, progress, traj)
         elif plan is not None:
             integrate_adaptive(fns.rhs_checked, fns.outputs, X0, times, settings, keep,
                                progress, traj, rhs_checks_finite=True, hit=hit,

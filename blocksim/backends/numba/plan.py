@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import sys
@@ -182,6 +183,10 @@ def module_cached(plan: ExecutionPlan, name: str, solver: str | None = None) -> 
             return False
     if local or solver is None or (guards and not fixed):
         return True
+    if solver == "Radau":  # the compiled Radau loop, in its own module
+        from blocksim.backends.numba import radau
+
+        return radau.is_cached()
     loop = (loops.loop_name(hybrid, guards) if fixed
             else "rk45" if solver == "RK45" else "rhs_finite")
     return loops.is_cached(loop)
@@ -334,6 +339,43 @@ class FastPlan:
             FastPathError: numba cannot compile it (the caller falls back or reports).
         """
         return self._prepare("rk45", loops.SIG_RK45_LOOP, "RK45 loop")
+
+    def prepare_radau(self) -> Any:
+        """Compile (or load) the compiled Radau loop (its own module,
+        :mod:`blocksim.backends.numba.radau`) now; returns it bound to this module's
+        ``evaluate``, LAPACK's LU routines and the number of outputs.
+
+        Raises:
+            FastPathError: numba cannot compile it (the caller falls back or reports).
+        """
+        fn = self._ready.get("radau")
+        if fn is not None:
+            return fn
+        with self._lock:
+            if "radau" in self._ready:
+                return self._ready["radau"]
+            from blocksim.backends.numba import lapack, radau
+
+            t0 = _time.perf_counter()
+            try:
+                loop, how = radau.prepare()
+            except Exception as exc:  # the same code for every diagram: unexpected
+                raise FastPathError(f"{self.name}: numba cannot compile the Radau loop: "
+                                    f"{_first_line(exc)}") from exc
+            self.info["loop_compile_s"] = _time.perf_counter() - t0
+            self.info["loop_cache"] = how
+            fn = functools.partial(loop, self.addresses, lapack.addresses(), self.n_outputs)
+            self._ready["radau"] = fn
+        return fn
+
+    def radau_applies(self, settings: RunSettings, jac: dict[str, Any] | None) -> bool:
+        """Whether the compiled Radau loop reproduces scipy's Radau for these settings and
+        Jacobian options (``solver_jacobian``'s): as :meth:`rk45_applies`, and a dense
+        Jacobian (:func:`blocksim.backends.numba.radau.applies`); otherwise use scipy on the
+        compiled right-hand side."""
+        from blocksim.backends.numba.radau import applies
+
+        return applies(self.n_states, settings.rtol, settings.atol, settings.max_step, jac)
 
     def rk45_applies(self, settings: RunSettings) -> bool:
         """Whether the compiled RK45 loop reproduces scipy's RK45 for these settings (it does

@@ -97,6 +97,23 @@ class FastRun:
         :mod:`blocksim.backends.numba.rk45`."""
         return integrate_rk45(self, x0, times, settings, keep, progress, traj)
 
+    def integrate_radau(
+        self,
+        x0: np.ndarray,
+        times: RunTimes,
+        settings: RunSettings,
+        keep: np.ndarray | None,
+        jac: dict | None,
+        progress: Progress | None = None,
+        traj: Trajectory | None = None,
+    ) -> Trajectory:
+        """:func:`blocksim.run.solvers.integrate_adaptive` (``solver="Radau"``, Jacobian
+        options ``jac``) on the compiled loop: scipy's Radau step for step, the same
+        logging, counts and exceptions; see :mod:`blocksim.backends.numba.radau`."""
+        from blocksim.backends.numba.radau_driver import integrate_radau
+
+        return integrate_radau(self, x0, times, settings, keep, jac, progress, traj)
+
     def integrate_fixed(
         self,
         x0: np.ndarray,
