@@ -1,7 +1,8 @@
 """Part ``stiff`` of the suite: Radau on the Van der Pol oscillator at mu = 1000 (rtol 1e-9),
-blocksim's compiled path (which hands Radau the diagram's Jacobian, by the chain rule over
-the plan) against ``scipy.integrate.solve_ivp`` on a hand-fused numba RHS with its analytic
-Jacobian, and against blocksim without a Jacobian (scipy's differences).
+blocksim's compiled path (the compiled Radau loop, blocksim.backends.numba.radau, given the
+diagram's Jacobian by the chain rule over the plan) against ``scipy.integrate.solve_ivp`` on a
+hand-fused numba RHS with its analytic Jacobian, and against blocksim without a Jacobian
+(scipy's differences, ``num_jac``, which the compiled loop asks Python for).
 
 The diagram is two integrators and one stateless block ``a = mu (1 - x1^2) x2 - x1`` that
 declares its Jacobian: ``x1' = x2``, ``x2' = a``.
