@@ -21,8 +21,13 @@ an old Jacobian asks for a new one, a slowly converging accepted step too) and t
 factorisations' (recomputed when the step changes), ``select_initial_step`` (order 3),
 ``RadauDenseOutput`` (for the Newton's starting guess and the log times), ``max_step``, the
 minimum step (10 ulp of t), the time clamp below a piece's end. The products are the BLAS
-calls numpy makes for scipy (``np.dot`` on arrays of the same shapes and layouts), so the
-numbers are scipy's bit for bit on the same OpenBLAS kernels (tests/fast/test_radau.py).
+calls numpy makes for scipy (``np.dot`` on arrays of the same shapes and layouts), the
+element-wise complex product ``M_complex * (W[1] + 1j W[2])`` is written out as numpy's loop
+computes it (with one rounding per ``a b - c d`` where its SIMD loop uses FMA instructions,
+:func:`numpy_fuses_complex_products`), and the LU is LAPACK's, so the numbers are scipy's
+bit for bit on the same OpenBLAS kernels (tests/fast/test_radau.py compares them with
+``assert_array_equal``). Floating-point errors follow numpy (``error_model="numpy"``: a
+division by zero gives inf or NaN, as numpy's scalars do in scipy's code, not an exception).
 
 The Jacobian itself is computed in Python: the loop returns :data:`ST_NEED_JAC` with its
 state in its arrays, the driver (:mod:`blocksim.backends.numba.radau_driver`) evaluates the
