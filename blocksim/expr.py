@@ -95,7 +95,14 @@ def power(a: float, b: float) -> float:
     for a negative base and a non-integer exponent (Python gives a complex number), an
     infinity where the result overflows and for 0 to a negative power. The plain and the
     compiled path run this same function, so both give the same value.
+
+    A square is ``a * a``: the compiled path's LLVM rewrites ``pow(a, 2.0)`` so (and numpy's
+    ``power`` of an array does the same), while the C library's ``pow`` is 1 ulp off for about
+    one argument in a thousand; a stiff run (Radau on Van der Pol) amplified that into
+    differences of 1e-9 between the paths.
     """
+    if b == 2.0:
+        return a * a
     if a == 0.0:
         if b < 0.0:
             odd = math.isfinite(b) and b % 2.0 == 1.0
