@@ -74,13 +74,18 @@ def input_param(where: str, inputs: Mapping[str, int], name: str) -> str:
 
 
 def initial_state(where: str, x0: np.ndarray, state_slices: Mapping[str, slice],
-                  overrides: Mapping[str, Sequence[float]] | np.ndarray | None) -> np.ndarray:
+                  overrides: Mapping[str, Sequence[float]] | Sequence[float] | np.ndarray | None
+                  ) -> np.ndarray:
     """A new initial-state vector: ``x0`` with per-block overrides ``{"block": [...]}``, or
-    a full vector given as an array."""
-    if isinstance(overrides, np.ndarray):
-        X0 = np.asarray(overrides, dtype=float).reshape(-1).copy()
+    a full vector (an array, list or tuple of ``x0.size`` numbers)."""
+    if overrides is not None and not isinstance(overrides, Mapping):
+        if isinstance(overrides, (str, bytes)):
+            raise DiagramError(f"{where}: x0 must be a vector of {x0.size} numbers or a "
+                               f"mapping {{block: values}}, got the text {overrides!r}")
+        X0 = _numbers(where, "x0", overrides).copy()
         if X0.size != x0.size:
-            raise DiagramError(f"x0 has {X0.size} elements, the model has {x0.size}")
+            raise DiagramError(f"{where}: x0 has {X0.size} elements, the model has "
+                               f"{x0.size} states")
         return X0
     x = np.array(x0, dtype=float)
     for blk, val in (overrides or {}).items():
@@ -88,12 +93,23 @@ def initial_state(where: str, x0: np.ndarray, state_slices: Mapping[str, slice],
             raise DiagramError(f"{where}: no stateful block {blk!r}" + suggest(blk,
                                                                                  state_slices))
         sl = state_slices[blk]
-        v = np.asarray(val, dtype=float).reshape(-1)
+        v = _numbers(where, f"x0 of block {blk!r}", val)
         if v.size != sl.stop - sl.start:
             raise DiagramError(f"{where}: block {blk!r} has {sl.stop - sl.start} states, "
                                f"initial state given has {v.size}")
         x[sl] = v
     return x
+
+
+def _numbers(where: str, what: str, value: object) -> np.ndarray:
+    """``value`` as a flat float array, or a DiagramError naming ``what``."""
+    if isinstance(value, (str, bytes)):
+        raise DiagramError(f"{where}: {what} must be numbers, got the text {value!r}")
+    try:
+        return np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as e:
+        raise DiagramError(f"{where}: {what} must be numbers, got {type(value).__name__}: "
+                           f"{e}") from None
 
 
 __all__ = ["RunContext", "assign_param", "check_rate_param", "initial_state", "input_param"]

@@ -44,7 +44,7 @@ def simulate(
     max_rhs: int = MAX_RHS,
     log_dt: float | None = None,
     log: Iterable[str] | None = None,
-    x0: Mapping[str, Sequence[float]] | np.ndarray | None = None,
+    x0: Mapping[str, Sequence[float]] | Sequence[float] | np.ndarray | None = None,
     params: Mapping[str, Any] | None = None,
     inputs: Mapping[str, Any] | None = None,
     breakpoints: Iterable[float] = (),

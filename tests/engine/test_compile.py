@@ -163,6 +163,26 @@ def test_initial_state_overrides():
         bs.simulate(model, 1.0, x0=np.array([1.0, 2.0]))
 
 
+@pytest.mark.parametrize("full", [[-1.0], (-1.0,), np.array([-1.0])])
+def test_a_full_initial_state_may_be_a_list_or_tuple(full):
+    r = bs.simulate(decay_diagram().build(), 1.0, x0=full)
+    assert r["x.y"][-1] == pytest.approx(-np.exp(-1.0), abs=1e-11)
+
+
+@pytest.mark.parametrize(("x0", "message"), [
+    ([1.0, 2.0], "x0 has 2 elements, the model has 1 states"),
+    ("1.0", "x0 must be a vector of 1 numbers or a mapping"),
+    (object(), "x0 must be numbers, got object"),
+    ([["a"]], "x0 must be numbers, got list"),
+    ({"x": "abc"}, "x0 of block 'x' must be numbers, got the text 'abc'"),
+    ({"x": [[1.0], [2.0, 3.0]]}, "x0 of block 'x' must be numbers, got list"),
+])
+def test_a_bad_initial_state_is_refused_naming_the_model(x0, message):
+    # a list, a text or an object where the state goes raised AttributeError or ValueError
+    with pytest.raises(bs.DiagramError, match="decay.*" + message.replace("(", r"\(")):
+        bs.simulate(decay_diagram().build(), 1.0, x0=x0)
+
+
 def test_outputs_no_state_needs_are_logged_correctly():
     # 'mon' reads a state but feeds nothing: it is left out of the right-hand side and
     # computed only for logged samples; its values must still be right.
