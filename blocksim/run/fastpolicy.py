@@ -60,8 +60,9 @@ PROBE_S = 1.5
 
 #: The CPU time [s] of a cold compile of a plan's module and the loop its run needs:
 #: ``COMPILE_LOOP_S[loop] + COMPILE_PER_CALL_S * calls + COMPILE_PER_KB_S * kB``, where ``loop``
-#: is ``"fixed"`` (the RK4/Euler loop), ``"rk45"`` (the compiled RK45 loop) or ``"scipy"`` (a
-#: finite-checking right-hand side for scipy's other solvers), ``calls`` the number of kernel
+#: is ``"fixed"`` (the RK4/Euler loop), ``"rk45"`` (the compiled RK45 loop), ``"radau"`` (the
+#: compiled Radau loop, plus :data:`RADAU_LOOP_COLD_S` while it is not cached) or ``"scipy"``
+#: (a finite-checking right-hand side for scipy's other solvers), ``calls`` the number of kernel
 #: calls (output and derivative steps) and ``kB`` the bytecode of the kernels and of the
 #: Python functions they reach (:func:`kernel_code_size`): the AHV plant's generated
 #: equations, 4 calls but 16 kB, compile for longer than a 140-call chain of small blocks.
@@ -73,7 +74,13 @@ PROBE_S = 1.5
 #: and fitted (s of CPU): bicycle 3.0 (3.1), servo 4.4 (4.6), td-ndo 7.1 (6.6), fig2 NDO RK45
 #: 2.8 (1.9) and DOP853 3.1 (3.2), AHV plant 9.1 (11.2), Figure 1 AHV loop 25.9 (25.3), 100-block
 #: chain 14.9 (16.1). Rerun it after a change to the compiled path's code generation.
-COMPILE_LOOP_S = {"fixed": 2.4, "rk45": 0.5, "scipy": 1.8}
+COMPILE_LOOP_S = {"fixed": 2.4, "rk45": 0.5, "scipy": 1.8, "radau": 0.5}
+
+#: The CPU time [s] of compiling the Radau loop (:mod:`blocksim.backends.numba.radau`), once
+#: per machine: added to the estimate of a Radau run while it is not cached. Measured on the
+#: 2-core AMD EPYC (empty caches, a fresh interpreter: 14.0 s of CPU); its ``COMPILE_LOOP_S``
+#: entry is, as the RK45 loop's, what is left when the loop is cached.
+RADAU_LOOP_COLD_S = 14.0
 COMPILE_PER_CALL_S = 0.09
 COMPILE_PER_KB_S = 0.64
 
@@ -109,12 +116,15 @@ class Verdict:
 
 
 def loop_kind(plan: ExecutionPlan, solver: str) -> str:
-    """The compiled loop a run with ``solver`` needs: ``"fixed"``, ``"rk45"``, ``"scipy"`` (as
-    :func:`blocksim.run.paths.choose_path` prepares it)."""
+    """The compiled loop a run with ``solver`` needs: ``"fixed"``, ``"rk45"``, ``"radau"``,
+    ``"scipy"`` (as :func:`blocksim.run.paths.choose_path` prepares it; a run with
+    zero-crossing guards steps scipy's solver)."""
     if solver in FIXED_STEP:
         return "fixed"
     if solver == "RK45" and not plan.n_guards:
         return "rk45"
+    if solver == "Radau" and not plan.n_guards:
+        return "radau"
     return "scipy"
 
 
@@ -172,8 +182,21 @@ def estimate_compile_s(plan: ExecutionPlan, solver: str) -> float:
     """The expected cold compile time [s] of ``plan``'s module and the loop of ``solver``
     (see :data:`COMPILE_LOOP_S`)."""
     calls = len(plan.output_steps) + len(plan.derivative_steps)
-    return (COMPILE_LOOP_S[loop_kind(plan, solver)] + COMPILE_PER_CALL_S * calls
+    kind = loop_kind(plan, solver)
+    cold = RADAU_LOOP_COLD_S if kind == "radau" and not radau_loop_cached() else 0.0
+    return (COMPILE_LOOP_S[kind] + cold + COMPILE_PER_CALL_S * calls
             + COMPILE_PER_KB_S * kernel_code_size(plan) / 1000.0)
+
+
+def radau_loop_cached() -> bool:
+    """Whether the per-machine Radau loop is compiled and cached (False without numba)."""
+    from blocksim.backends.numba import numba_available
+
+    if not numba_available():
+        return False
+    from blocksim.backends.numba.radau import is_cached
+
+    return bool(is_cached())
 
 
 def decide(elapsed: float, done: float, compile_s: float, runs: int = 1, spent: float = 0.0,
@@ -405,6 +428,6 @@ def module_cached(model: CompiledModel, settings: RunSettings) -> bool | None:
 
 
 __all__ = ["COMPILED_SPEEDUP", "COMPILE_LOOP_S", "COMPILE_PER_CALL_S", "COMPILE_PER_KB_S",
-           "PROBE_S", "Probe", "ProbeStop", "Verdict", "decide", "estimate_compile_s",
-           "kernel_code_size", "loop_kind", "module_cached", "plain_probe",
-           "planned_runs", "record_run", "spent_plain_s"]
+           "PROBE_S", "RADAU_LOOP_COLD_S", "Probe", "ProbeStop", "Verdict", "decide",
+           "estimate_compile_s", "kernel_code_size", "loop_kind", "module_cached",
+           "plain_probe", "planned_runs", "radau_loop_cached", "record_run", "spent_plain_s"]

@@ -257,6 +257,18 @@ def test_compile_estimate_grows_with_calls_and_code():
     assert fastpolicy.loop_kind(small.plan, "DOP853") == "scipy"
 
 
+def test_a_radau_estimate_counts_the_radau_loop_until_it_is_cached(monkeypatch):
+    small = decay()
+    est = fastpolicy.estimate_compile_s
+    assert fastpolicy.loop_kind(small.plan, "Radau") == "radau"
+    monkeypatch.setattr(fastpolicy, "radau_loop_cached", lambda: True)
+    warm = est(small.plan, "Radau")
+    assert warm - est(small.plan, "RK45") == pytest.approx(
+        fastpolicy.COMPILE_LOOP_S["radau"] - fastpolicy.COMPILE_LOOP_S["rk45"])
+    monkeypatch.setattr(fastpolicy, "radau_loop_cached", lambda: False)
+    assert est(small.plan, "Radau") - warm == pytest.approx(fastpolicy.RADAU_LOOP_COLD_S)
+
+
 def test_the_cli_says_which_path_ran_and_why(tmp_path, capsys, monkeypatch):
     from blocksim import cli
 
