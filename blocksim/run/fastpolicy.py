@@ -69,20 +69,21 @@ PROBE_S = 1.5
 #: The non-negative least-squares fit of ``python -m bench.parts.compile_cost`` (CPU time of
 #: the compile, empty caches, each case in a fresh interpreter: the bicycle, servo, td-ndo,
 #: fig2 NDO with RK45 and DOP853, AHV plant, Figure 1 AHV loop and a 100-block chain),
-#: measured on the 2-core AMD EPYC with other work running (load 9-12; CPU seconds, which the
-#: load hardly changes: the cases took 17x their CPU time in wall time), rounded. Measured
-#: and fitted (s of CPU): bicycle 3.0 (3.1), servo 4.4 (4.6), td-ndo 7.1 (6.6), fig2 NDO RK45
-#: 2.8 (1.9) and DOP853 3.1 (3.2), AHV plant 9.1 (11.2), Figure 1 AHV loop 25.9 (25.3), 100-block
-#: chain 14.9 (16.1). Rerun it after a change to the compiled path's code generation.
-COMPILE_LOOP_S = {"fixed": 2.4, "rk45": 0.5, "scipy": 1.8, "radau": 0.5}
+#: measured on the 2-core AMD EPYC at load 1.8 (CPU seconds, which the load hardly changes),
+#: rounded. Measured and fitted (s of CPU): bicycle 1.5 (1.4), servo 2.1 (2.2), td-ndo 3.5
+#: (3.1), fig2 NDO RK45 1.1 (0.6) and DOP853 1.3 (1.3), AHV plant 5.2 (6.4), Figure 1 AHV loop
+#: 14.6 (14.0), 100-block chain 6.4 (6.7). The RK45 loop's share fits to zero: a cold build
+#: compiles it in a worker process beside the module (``loops.compile_ahead``). Rerun it after
+#: a change to the compiled path's code generation.
+COMPILE_LOOP_S = {"fixed": 1.1, "rk45": 0.0, "scipy": 0.7, "radau": 0.0}
 
 #: The CPU time [s] of compiling the Radau loop (:mod:`blocksim.backends.numba.radau`), once
 #: per machine: added to the estimate of a Radau run while it is not cached. Measured on the
 #: 2-core AMD EPYC (empty caches, a fresh interpreter: 14.0 s of CPU); its ``COMPILE_LOOP_S``
 #: entry is, as the RK45 loop's, what is left when the loop is cached.
 RADAU_LOOP_COLD_S = 14.0
-COMPILE_PER_CALL_S = 0.09
-COMPILE_PER_KB_S = 0.64
+COMPILE_PER_CALL_S = 0.035
+COMPILE_PER_KB_S = 0.39
 
 #: How many times faster the compiled run is than the plain one, for the policy's estimate of
 #: the compiled run's time. A low figure, on purpose: the AHV loop's 300 s RK45 run takes
