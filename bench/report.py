@@ -119,7 +119,8 @@ def _tdndo(d: dict[str, Any]) -> list[str]:
         p = d.get(k)
         if p:
             ver = (p.get("rk4") or {}).get("version") or (p.get("adaptive") or {}).get("version")
-            rows.append((f"{label} {ver or ''}".strip(), p.get("rk4"), p.get("adaptive"),
+            mark = " †" if p.get("from_earlier_run") else ""  # merged by --only
+            rows.append((f"{label} {ver or ''}".strip() + mark, p.get("rk4"), p.get("adaptive"),
                          (p.get("rk4") or {}).get("note", "") if not _ok(p.get("rk4")) else ""))
     out = [
         f"Horizon 0..{d['t_end']:g} s, 8 states; y1 logged every {d['log_dt']:g} s by every "
@@ -167,7 +168,10 @@ def _tdndo(d: dict[str, Any]) -> list[str]:
                        f"{_x(_wall(p.get('rk4')), _wall(bf.get('rk4')))} | "
                        f"{_x(_wall(p.get('adaptive')), _wall(bf.get('adaptive')))} | |")
     if any(isinstance(v, dict) and v.get("from_earlier_run") for v in d.values()):
-        out += ["", "† from an earlier run of the suite (`--only` re-ran other entries)."]
+        when = sorted({v["from_earlier_run"] for v in d.values()
+                       if isinstance(v, dict) and v.get("from_earlier_run")})
+        out += ["", "† from an earlier run of the suite (finished "
+                + ", ".join(when) + "; `--only` re-ran the other entries)."]
     return out
 
 
