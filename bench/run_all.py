@@ -2,7 +2,7 @@
 
 Run from the repository root with blocksim's environment::
 
-    python bench/run_all.py                  # everything (about 50 min on 2 cores)
+    python bench/run_all.py                  # everything (about an hour on 2 cores)
     python bench/run_all.py --quick          # short horizons: a smoke test (about 3 min;
                                              # writes bench/_out/quick/, not RESULTS.md)
     python bench/run_all.py --skip-peers     # blocksim and the floors only
