@@ -27,6 +27,7 @@ import numpy as np
 
 import blocksim.run.solvers as solvers
 from blocksim.backends.numba import radau as R
+from blocksim.backends.numba.rk45 import TOO_SMALL_STEP
 from blocksim.run.partial import continuous_part
 from blocksim.run.solvers import (
     KernelFault,
@@ -37,10 +38,8 @@ from blocksim.run.solvers import (
     apply_hit,
     budget_failure,
     checked_rhs,
+    sample_logger,
 )
-
-#: scipy's message for a step below the minimum (``OdeSolver.TOO_SMALL_STEP``).
-TOO_SMALL_STEP = "Required step size is less than spacing between numbers."
 
 
 class _Jacobian:
@@ -261,17 +260,9 @@ def integrate_radau(
     t1 = pieces[-1][1]
     if t1 in hit_at:  # a hit at the end: applied, then its sample logged
         apply_hit(hit, t1, X, times.due[hit_at[t1]])
-        if t_log.size and t_log[-1] == t1:
-            try:
-                out = run.outputs(t1, X)
-            except Exception as exc:
-                raise KernelFault(t1, X.copy(), exc) from exc
-            if not np.isfinite(out).all():
-                raise NonFinite(t1, X.copy(), t1)
-            traj.t.append(t1)
-            traj.X.append(X.copy())
-            traj.Y.append(out.copy() if keep is None else out[keep])
+        if t_log.size and t_log[-1] == t1:  # logged as the plain path logs it
+            sample_logger(run.outputs, keep, traj, [t1, X])(t1, X)
     return traj
 
 
-__all__ = ["TOO_SMALL_STEP", "integrate_radau"]
+__all__ = ["integrate_radau"]

@@ -44,6 +44,7 @@ from blocksim.run.solvers import (
     Trajectory,
     apply_hit,
     budget_failure,
+    sample_logger,
 )
 
 #: Accepted steps per call of the compiled loop (~15 ms for the AHV loop): between calls,
@@ -485,14 +486,6 @@ def integrate_rk45(
     t1 = pieces[-1][1]
     if t1 in hit_at:  # a hit at the end: applied, then its sample logged
         apply_hit(hit, t1, Y, times.due[hit_at[t1]])
-        if t_log.size and t_log[-1] == t1:
-            try:
-                out = run.outputs(t1, Y)
-            except Exception as exc:
-                raise KernelFault(t1, Y.copy(), exc) from exc
-            if not np.isfinite(out).all():
-                raise NonFinite(t1, Y.copy(), t1)
-            traj.t.append(t1)
-            traj.X.append(Y.copy())
-            traj.Y.append(out.copy() if keep is None else out[keep])
+        if t_log.size and t_log[-1] == t1:  # logged as the plain path logs it
+            sample_logger(run.outputs, keep, traj, [t1, Y])(t1, Y)
     return traj
