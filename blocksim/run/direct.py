@@ -42,15 +42,21 @@ def direct_rhs(parts: CompiledRhs, b: float,
     """``fun(t, x) -> x'`` (a new array) for scipy's solvers inside a piece ending at ``b``
     (time clamped just below ``b``) on the compiled kernel ``parts``
     (:func:`compiled_rhs`). A non-finite value or a raising kernel calls ``fault(t, x,
-    exc)`` (``exc`` is ``None`` for a non-finite value), which raises. A state that is not
-    a contiguous float64 array (scipy's solvers never pass one) goes through ``general``."""
+    exc)`` (``exc`` is ``None`` for a non-finite value), which raises. A strided state is
+    copied first; one that is not float64 goes through ``general``."""
     kernel, P, W, n = parts
     b_minus = math.nextafter(b, -math.inf)
     empty = np.empty
     f64 = np.float64
+    # scipy's num_jac (BDF, Radau without a Jacobian) passes the columns of its perturbed
+    # states, strided views: as they are, each failed the kernel's signature (about a
+    # millisecond of numba's dispatch) before the general path took it. A contiguous array
+    # comes back as it is (tens of nanoseconds); a strided one is copied.
+    contiguous = np.ascontiguousarray
 
     def fun(t: float, x: np.ndarray) -> np.ndarray:
         dx = empty(n)
+        x = contiguous(x)
         try:
             ok = kernel(t if t < b else b_minus, x, dx, P, W)
         except Exception as exc:

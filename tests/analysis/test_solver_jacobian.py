@@ -84,12 +84,40 @@ def test_direct_rhs_gives_rhs_checked_numbers_and_its_failures():
         x = np.array(x)
         a, b = fun(t, x), slow(t, x)
         assert np.array_equal(a, b) and a is not fun(t, x)  # a new array per call
-    strided = np.array([2.0, 9.0, 0.1, 9.0])[::2]  # not contiguous: the general path
+    strided = np.array([2.0, 9.0, 0.1, 9.0])[::2]  # a column of num_jac's: copied
     assert np.array_equal(fun(0.5, strided), slow(0.5, strided))
     with pytest.raises(NonFinite) as e:
         fun(1.0, np.array([np.nan, 0.0]))
     assert e.value.t == 1.0 and np.isnan(e.value.x_bad[0])
 
+
+
+def test_a_strided_state_takes_the_compiled_kernel_not_the_general_path():
+    # scipy's num_jac (BDF, Radau without a Jacobian) passes strided columns: each failed
+    # the kernel's signature first (a millisecond of numba's dispatch) and went the general
+    # way, so a compiled BDF run was slower than the plain one
+    from blocksim.run.direct import direct_rhs
+
+    model = vdp_diagram(3.0).build()
+    run = model.fast_plan().bind(model.P)
+    general_calls = []
+
+    def general(t, x):
+        general_calls.append(t)
+        return run.rhs(t, np.ascontiguousarray(x))
+
+    def fault(t, x, exc):
+        raise AssertionError("no fault expected")
+
+    fun = direct_rhs(compiled_rhs(run.rhs_checked), 5.0, fault, general)
+    y = np.array([1.5, -0.4])
+    h_vecs = np.diag([1e-7, 1e-7])
+    for col in (y[:, None] + h_vecs).T:  # what scipy's fun_vectorized hands over
+        assert not col.flags.c_contiguous
+        assert np.array_equal(fun(0.5, col), run.rhs(0.5, np.ascontiguousarray(col)))
+    assert general_calls == []
+    assert np.array_equal(fun(0.5, np.array([1, 2], dtype=np.int64) * 1.0), run.rhs(
+        0.5, np.array([1.0, 2.0])))
 
 
 def test_direct_rhs_names_a_raising_kernel():

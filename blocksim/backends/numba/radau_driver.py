@@ -66,15 +66,7 @@ class _Jacobian:
             if self.solver is None:  # the first, at the instance's start
                 import scipy.integrate
 
-                fun = self.fun
-
-                def columns(t: float, y: np.ndarray) -> np.ndarray:
-                    # num_jac hands over the columns of its perturbed states, strided views:
-                    # copied, they take the compiled kernel's own signature instead of a
-                    # failed dispatch (about a millisecond each) and the general path
-                    return fun(t, np.ascontiguousarray(y))
-
-                self.solver = scipy.integrate.Radau(columns, t, y, self.b, rtol=self.rtol,
+                self.solver = scipy.integrate.Radau(self.fun, t, y, self.b, rtol=self.rtol,
                                                     atol=self.atol, first_step=self.b - t)
                 J = self.solver.J
             else:
