@@ -20,7 +20,7 @@ import numpy as np
 
 from blocksim.errors import DiagramError
 from blocksim.run.hits import hit_schedule, hit_tolerance, snap_to_hits
-from blocksim.run.solvers import ADAPTIVE, FIXED_STEP, SOLVERS, time_grid
+from blocksim.run.solvers import ADAPTIVE, FIXED_STEP, SOLVERS
 
 #: Default number of logged samples when no log interval is given.
 DEFAULT_SAMPLES = 10_000
@@ -320,6 +320,30 @@ class RunTimes:
         return grid, log_mask, t_hi_of
 
 
+def time_grid(t0: float, t1: float, dt: float, extra: list[float] | np.ndarray) -> np.ndarray:
+    """Regular grid of step ``dt`` from ``t0`` to ``t1`` plus the ``extra`` times, sorted,
+    with points closer than ``1e-9 dt`` to the one before merged into it (round-off
+    duplicates) and the last point exactly ``t1``.
+
+    The extra times (log times, breakpoints, hits: thousands) are merged into the regular grid
+    (hundreds of thousands of points) where they fall, rather than the whole grid sorted again.
+    """
+    n = int(math.floor((t1 - t0) / dt + 1e-9))
+    grid = t0 + dt * np.arange(n + 1)
+    pts = np.asarray(extra, dtype=np.float64).ravel()
+    pts = np.sort(pts[(pts > t0) & (pts < t1)])
+    grid = np.insert(grid, np.searchsorted(grid, pts), pts)
+    grid = np.append(grid, t1)
+    if grid.size > 1 and grid[-2] > t1:  # n dt past t1 by round-off
+        grid.sort()
+    keep = np.empty(grid.size, dtype=bool)
+    keep[0] = True
+    np.greater(np.diff(grid), 1e-9 * dt, out=keep[1:])
+    grid = grid[keep]
+    grid[-1] = t1
+    return grid
+
+
 def settings_from(values: Mapping[str, Any]) -> RunSettings:
     """:class:`RunSettings` from keyword values (unknown names refused, naming them)."""
     names = {f.name for f in dataclasses.fields(RunSettings)}
@@ -352,4 +376,4 @@ __all__ = ["ADAPTIVE", "DEFAULT_SAMPLES", "FILE_KEYS", "FIXED_STEP", "MAX_RHS", 
            "MAX_SAMPLES", "MAX_STEPS",
            "SETTING_NAMES", "SOLVERS", "TIME_RESOLUTION", "RunSettings", "RunTimes",
            "SettingError", "file_table", "from_file_keys", "log_interval", "sampling",
-           "settings_from"]
+           "settings_from", "time_grid"]

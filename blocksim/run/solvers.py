@@ -121,30 +121,6 @@ class Trajectory:
     events: list[tuple[float, str, str]] = field(default_factory=list)
 
 
-def time_grid(t0: float, t1: float, dt: float, extra: list[float] | np.ndarray) -> np.ndarray:
-    """Regular grid of step ``dt`` from ``t0`` to ``t1`` plus the ``extra`` times, sorted,
-    with points closer than ``1e-9 dt`` to the one before merged into it (round-off
-    duplicates) and the last point exactly ``t1``.
-
-    The extra times (log times, breakpoints, hits: thousands) are merged into the regular grid
-    (hundreds of thousands of points) where they fall, rather than the whole grid sorted again.
-    """
-    n = int(math.floor((t1 - t0) / dt + 1e-9))
-    grid = t0 + dt * np.arange(n + 1)
-    pts = np.asarray(extra, dtype=np.float64).ravel()
-    pts = np.sort(pts[(pts > t0) & (pts < t1)])
-    grid = np.insert(grid, np.searchsorted(grid, pts), pts)
-    grid = np.append(grid, t1)
-    if grid.size > 1 and grid[-2] > t1:  # n dt past t1 by round-off
-        grid.sort()
-    keep = np.empty(grid.size, dtype=bool)
-    keep[0] = True
-    np.greater(np.diff(grid), 1e-9 * dt, out=keep[1:])
-    grid = grid[keep]
-    grid[-1] = t1
-    return grid
-
-
 def apply_hit(hit: Callable, t: float, X: np.ndarray, due: np.ndarray) -> None:
     """``hit(t, X, due)`` in place; a non-finite result or a raising kernel becomes
     :class:`NonFinite` / :class:`KernelFault` carrying ``due`` and the state before."""

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from blocksim.run.solvers import time_grid
+from blocksim.run.settings import time_grid
 
 
 def grid_by_definition(t0: float, t1: float, dt: float, extra: list[float]) -> np.ndarray:
