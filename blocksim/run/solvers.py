@@ -76,6 +76,13 @@ class SolverFailure(Exception):
 BELOW_FLOOR_STEPS = 16
 
 
+def solver_raised(method: str, t: float, exc: ValueError, x: np.ndarray) -> SolverFailure:
+    """The :class:`SolverFailure` for a ``ValueError`` raised inside a step of scipy's solver."""
+    return SolverFailure(f"{method} failed at t = {t:.6g} s: {exc} (inside the solver's step: "
+                         "its Jacobian or iteration matrix is not finite, e.g. for a tolerance "
+                         "below the resolution of the numbers)", t, x)
+
+
 def steps_below_floor(below: int, h: float, floor: float, inside: bool) -> int:
     """The count of accepted steps in a row below ``floor``, after a step ``h`` (``inside``:
     not clipped at the end of its piece)."""
@@ -426,6 +433,9 @@ def integrate_adaptive(
                                          nfev_done + int(solver.nfev))  # (once if it raises)
                     t_resume = float(e.t)
                     continue
+                except ValueError as e:  # scipy's own checks: lu_factor of a non-finite matrix
+                    raise solver_raised(method, float(solver.t), e,
+                                        part.full(solver.y, X).copy()) from e
                 if solver.status == "failed":
                     raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {message}",
                                         float(solver.t), part.full(solver.y, X).copy())

@@ -180,3 +180,45 @@ def test_an_unknown_top_level_key_lists_the_known_ones_once(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "unknown top-level table or key 'connections'; known: " in err
     assert err.count(" blocks,") == 1
+
+
+# Found by a 400-case stress run (seed 12) on the stiff example: atol = 5e-324 made scipy's
+# Radau difference Jacobian infinite and its lu_factor raise ValueError, a traceback on the
+# plain path; it is a failed run (exit 1, the partial result kept) on both paths.
+@pytest.mark.parametrize("path", ["--no-fast", "--fast"])
+def test_a_solver_that_raises_inside_its_step_is_a_failed_run(tmp_path, monkeypatch, capsys,
+                                                              path):
+    if path == "--fast":
+        pytest.importorskip("numba")
+    text = (DIAGRAMS / "examples" / "van_der_pol.toml").read_text()
+    assert "\natol = 1e-6\n" in text
+    f = write(tmp_path, "vdp.toml", text.replace("\natol = 1e-6\n", "\natol = 5e-324\n"))
+    monkeypatch.chdir(tmp_path)
+    code = main(["run", str(f), path, "--t-end", "10", "--out", "o", "--progress", "never"])
+    err = capsys.readouterr().err
+    assert code == 1 and "Traceback" not in err, err
+    assert "vdp.toml" in err and "simulation failed" in err
+    assert (tmp_path / "o" / "failed.npz").exists()
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_a_non_finite_diagram_jacobian_fails_the_run_on_both_radau_paths(fast):
+    # the diagram's Jacobian reaches scipy's lu_factor (or the compiled loop's check of it)
+    import numpy as np
+
+    import blocksim as bs
+    from bench.parts.stiff import VdpAccel, vdp_diagram
+
+    if fast:
+        pytest.importorskip("numba")
+
+    class InfiniteJacobian(VdpAccel):
+        def jacobian(self, t, x, u, p):
+            return {"dy_du": np.array([[np.inf, 1.0]])}
+
+    d = vdp_diagram(10.0)
+    d.blocks["acc"] = InfiniteJacobian(10.0)
+    with pytest.raises(bs.SimulationError, match="Radau failed at t = 0 s: array must not "
+                                                 "contain infs or NaNs") as e:
+        bs.simulate(d.build(), 1.0, solver="Radau", fast=fast)
+    assert e.value.result is not None

@@ -207,6 +207,9 @@ def integrate_radau(
                             raise
                         status, t_bad = R.ST_NONFINITE, float(err.t)
                         nonfinite = err
+                    except ValueError as err:  # a non-finite J: what scipy's lu_factor says
+                        raise solvers.solver_raised("Radau", t_ok, err,
+                                                    full(V[R.V_Y])) from err
                     else:
                         continue
                 else:
