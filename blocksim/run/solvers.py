@@ -128,6 +128,18 @@ class Trajectory:
     events: list[tuple[float, str, str]] = field(default_factory=list)
 
 
+def end_hit(hit: Callable | None, hit_at: dict[float, int], times: RunTimes, x: np.ndarray,
+            log: Callable[[float, np.ndarray], None]) -> None:
+    """A sample hit at the end of the horizon of ``times`` (``hit_at``: the row of
+    ``times.due`` by hit time): applied to ``x``, then its sample logged with ``log``; the
+    adaptive loops end their last piece without it."""
+    t1 = times.t1
+    if t1 in hit_at:
+        apply_hit(hit, t1, x, times.due[hit_at[t1]])
+        if times.t_log.size and times.t_log[-1] == t1:
+            log(t1, x)
+
+
 def apply_hit(hit: Callable, t: float, X: np.ndarray, due: np.ndarray) -> None:
     """``hit(t, X, due)`` in place; a non-finite result or a raising kernel becomes
     :class:`NonFinite` / :class:`KernelFault` carrying ``due`` and the state before."""
@@ -476,10 +488,6 @@ def integrate_adaptive(
         last[0], last[1] = b, X.copy()
         if progress is not None:
             progress(b)
-    t1 = pieces[-1][1]
-    if t1 in hit_at:
-        apply_hit(hit, t1, X, times.due[hit_at[t1]])
-        if t_log.size and t_log[-1] == t1:
-            log(t1, X)
+    end_hit(hit, hit_at, times, X, log)
     return traj
 

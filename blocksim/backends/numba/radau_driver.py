@@ -38,6 +38,7 @@ from blocksim.run.solvers import (
     apply_hit,
     budget_failure,
     checked_rhs,
+    end_hit,
     sample_logger,
 )
 
@@ -260,11 +261,8 @@ def integrate_radau(
         X = full(V[R.V_Y])
         if progress is not None:
             progress(b)
-    t1 = pieces[-1][1]
-    if t1 in hit_at:  # a hit at the end: applied, then its sample logged
-        apply_hit(hit, t1, X, times.due[hit_at[t1]])
-        if t_log.size and t_log[-1] == t1:  # logged as the plain path logs it
-            sample_logger(run.outputs, keep, traj, [t1, X])(t1, X)
+    # a hit at the end: applied, then its sample logged as the plain path logs it
+    end_hit(hit, hit_at, times, X, sample_logger(run.outputs, keep, traj, [times.t1, X]))
     return traj
 
 

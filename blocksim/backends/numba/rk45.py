@@ -44,6 +44,7 @@ from blocksim.run.solvers import (
     Trajectory,
     apply_hit,
     budget_failure,
+    end_hit,
     sample_logger,
 )
 
@@ -483,9 +484,6 @@ def integrate_rk45(
             traj.n_steps += int(I[I_NSTEPS]) - steps0
         if progress is not None:
             progress(b)
-    t1 = pieces[-1][1]
-    if t1 in hit_at:  # a hit at the end: applied, then its sample logged
-        apply_hit(hit, t1, Y, times.due[hit_at[t1]])
-        if t_log.size and t_log[-1] == t1:  # logged as the plain path logs it
-            sample_logger(run.outputs, keep, traj, [t1, Y])(t1, Y)
+    # a hit at the end: applied, then its sample logged as the plain path logs it
+    end_hit(hit, hit_at, times, Y, sample_logger(run.outputs, keep, traj, [times.t1, Y]))
     return traj
