@@ -21,9 +21,10 @@ import os
 import platform
 import sys
 import tempfile
+import threading
 import types
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -154,3 +155,23 @@ def load_module(path: Path, key: str, namespace: Mapping[str, Any]) -> tuple[typ
         del sys.modules[name]
         raise
     return mod, False
+
+_shared: dict[str, types.ModuleType] = {}
+_shared_lock = threading.Lock()
+
+
+def shared_module(name: str, source: Callable[[], str]) -> types.ModuleType:
+    """A module that depends on no diagram (the shared integration loops, the Radau loop):
+    ``source()`` written to the cache directory under the fingerprint ``name`` and imported
+    once per process; its functions compile, or load from numba's cache, on first use."""
+    mod = _shared.get(name)
+    if mod is None:
+        with _shared_lock:
+            mod = _shared.get(name)
+            if mod is None:
+                text = source()
+                key = module_key(text, name)
+                mod, _ = load_module(module_file(key, text), key, {})
+                _shared[name] = mod
+    return mod
+

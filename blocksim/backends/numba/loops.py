@@ -105,22 +105,14 @@ def loops_source() -> str:
     return "\n".join(parts)
 
 
+#: Serialises compiling the module's functions in this process.
 _lock = threading.Lock()
-_module: list[Any] = []
 
 
 def loops_module() -> Any:
     """The loop module (written to the cache directory and imported once per process; its
     functions compile, or load from numba's cache, when :func:`prepare` first asks)."""
-    if _module:
-        return _module[0]
-    with _lock:
-        if not _module:
-            source = loops_source()
-            key = cache.module_key(source, "loops")
-            mod, _ = cache.load_module(cache.module_file(key, source), key, {})
-            _module.append(mod)
-    return _module[0]
+    return cache.shared_module("loops", loops_source)
 
 
 def signature_of(name: str) -> str:

@@ -135,8 +135,8 @@ def radau_source() -> str:
     return "\n".join(lines) + "\n" + KERNELS + STEP
 
 
+#: Serialises compiling the module's functions in this process.
 _lock = threading.Lock()
-_module: list[Any] = []
 
 
 def radau_module() -> Any:
@@ -144,15 +144,7 @@ def radau_module() -> Any:
     process; its loop compiles, or loads from numba's cache, on :func:`prepare`)."""
     from blocksim.backends.numba import cache
 
-    if _module:
-        return _module[0]
-    with _lock:
-        if not _module:
-            source = radau_source()
-            key = cache.module_key(source, "radau")
-            mod, _ = cache.load_module(cache.module_file(key, source), key, {})
-            _module.append(mod)
-    return _module[0]
+    return cache.shared_module("radau", radau_source)
 
 
 def prepare() -> tuple[Any, str]:
